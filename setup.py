@@ -1,0 +1,15 @@
+"""Build of the compiled GEM core; all metadata lives in setup.cfg."""
+from glob import glob
+
+from pybind11.setup_helpers import Pybind11Extension
+from setuptools import setup
+
+core = Pybind11Extension(
+    "yade_fe2._core",
+    sorted(glob("src/*.cpp")),
+    include_dirs=["src", "/usr/include/eigen3"],
+    cxx_std=17,
+    extra_compile_args=["-O3", "-DNDEBUG"],
+)
+
+setup(ext_modules=[core])

@@ -1,0 +1,135 @@
+"""Stress–strain curves of element tests: the shared CSV columns and their summary figures.
+
+GEM (:mod:`yade_fe2.gem`) and YADE's dynamic DEM (:mod:`yade_fe2.dem`) write the same columns so
+that their curves can be overlaid directly. Conventions: Voigt ``(xx, yy, xy)``, stresses in Pa
+and strains dimensionless, tension positive (compression negative), engineering shear strain
+``gxy = 2 eps_xy``. The volumetric strain follows the paper, ``ev = 1 - V/V0`` (contraction
+positive). Principal stresses ``s1 <= s2`` (s1 the most compressive).
+"""
+import csv
+import math
+import os
+
+import numpy as np
+
+#: Columns of a curve CSV, with units.
+COLUMNS = (
+    ("step", "-"), ("exx", "-"), ("eyy", "-"), ("gxy", "-"),
+    ("sxx", "Pa"), ("syy", "Pa"), ("sxy", "Pa"),
+    ("p", "Pa"), ("q", "Pa"), ("stress_ratio", "-"), ("ev", "-"), ("gamma_max", "-"),
+    ("coordination", "-"), ("sliding_fraction", "-"), ("void_ratio", "-"),
+    ("iterations", "-"), ("residual", "-"), ("wall_time", "s"),
+)
+NAMES = tuple(name for name, _ in COLUMNS)
+
+
+def principal(stress):
+    """Principal values ``(s1, s2)``, ``s1 <= s2``, of Voigt stresses ``(..., 3)``."""
+    s = np.asarray(stress, float)
+    c = 0.5 * (s[..., 0] + s[..., 1])
+    r = np.hypot(0.5 * (s[..., 0] - s[..., 1]), s[..., 2])
+    return c - r, c + r
+
+
+def derived(strain, stress, area_ratio):
+    """The invariants of one state.
+
+    Parameters
+    ----------
+    strain, stress : (3,) arrays
+        Total strain since the start of the test and current stress (Voigt).
+    area_ratio : float
+        ``V/V0``.
+
+    Returns
+    -------
+    dict
+        ``p`` (mean stress, compression positive), ``q`` (s2 - s1 >= 0), ``stress_ratio``
+        (s1/s2: σ1/σ3 of a compressed state, >= 1), ``ev`` and ``gamma_max``
+        (``sqrt((exx-eyy)**2 + gxy**2)``).
+    """
+    s1, s2 = principal(stress)
+    e = np.asarray(strain, float)
+    return {
+        "p": -0.5 * (s1 + s2),
+        "q": s2 - s1,
+        "stress_ratio": s1 / s2 if s2 != 0 else math.nan,
+        "ev": 1.0 - area_ratio,
+        "gamma_max": math.hypot(e[0] - e[1], e[2]),
+    }
+
+
+class CurveWriter:
+    """Append rows of :data:`COLUMNS` to a CSV file, flushed after each row.
+
+    A resumed test opens the file with ``append=True`` and continues it.
+    """
+
+    def __init__(self, path, append=False):
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        fresh = not (append and os.path.exists(path))
+        self.path = path
+        self._file = open(path, "w" if fresh else "a", newline="")
+        self._writer = csv.writer(self._file)
+        if fresh:
+            self._writer.writerow(NAMES)
+            self._file.flush()
+
+    def write(self, row):
+        """Write one row given as a dict with every name of :data:`NAMES`."""
+        self._writer.writerow([repr(float(row[n])) if n != "step" else int(row[n]) for n in NAMES])
+        self._file.flush()
+
+    def close(self):
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_curve(path):
+    """Read a curve CSV into a dict of float arrays keyed by column name."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {n: np.array([float(r[n]) for r in rows]) for n in NAMES}
+
+
+def biaxial_summary(curve, fit_strain=2.5e-4):
+    """Figures of a drained biaxial curve (σ_xx held, ε_yy compressive).
+
+    The initial Young's modulus and Poisson's ratio assume isotropic linear elasticity in plane
+    strain, fitted over the points with ``|eyy - eyy0| <= fit_strain``:
+    ``E' = Δσyy/Δεyy = E/(1-ν²)`` and ``ν' = -Δεxx/Δεyy = ν/(1-ν)``.
+
+    Returns
+    -------
+    dict
+        ``young`` [Pa], ``poisson``, ``young_2d`` (E'), ``poisson_2d`` (ν'),
+        ``peak_stress_ratio`` (max σ1/σ3), ``peak_axial_strain``, ``peak_friction_deg``
+        (mobilised angle ``asin((R-1)/(R+1))`` at the peak), ``final_ev``.
+    """
+    eyy = curve["eyy"] - curve["eyy"][0]
+    exx = curve["exx"] - curve["exx"][0]
+    syy = curve["syy"] - curve["syy"][0]
+    sel = np.abs(eyy) <= fit_strain
+    if sel.sum() < 2:
+        sel = np.arange(len(eyy)) < 2
+    young_2d = float(np.polyfit(eyy[sel], syy[sel], 1)[0])
+    poisson_2d = float(-np.polyfit(eyy[sel], exx[sel], 1)[0])
+    poisson = poisson_2d / (1.0 + poisson_2d)
+    ratio = curve["stress_ratio"]
+    k = int(np.nanargmax(ratio))
+    r = float(ratio[k])
+    return {
+        "young": young_2d * (1.0 - poisson**2),
+        "poisson": poisson,
+        "young_2d": young_2d,
+        "poisson_2d": poisson_2d,
+        "peak_stress_ratio": r,
+        "peak_axial_strain": float(-eyy[k]),
+        "peak_friction_deg": math.degrees(math.asin((r - 1.0) / (r + 1.0))),
+        "final_ev": float(curve["ev"][-1]),
+    }

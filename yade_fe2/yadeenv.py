@@ -1,0 +1,53 @@
+"""Locate and import YADE from Debian's installation.
+
+``/usr/bin/yade`` puts ``/usr/lib/x86_64-linux-gnu/yade-double/py`` (or a similar folder) on
+``sys.path`` before importing ``yade``; :func:`import_yade` does the same for plain
+``/usr/bin/python3``, and is a no-op inside a running ``yade`` session.
+"""
+import glob
+import os
+import sys
+
+from .errors import YadeNotFoundError
+
+_CANDIDATES = ("/usr/lib/*/yade-double/py", "/usr/lib/*/yade/py", "/usr/local/lib/*/yade*/py")
+
+
+def yade_library_dirs():
+    """Folders holding YADE's Python package, ``$YADE_PY_DIR`` first if set."""
+    dirs = [os.environ["YADE_PY_DIR"]] if os.environ.get("YADE_PY_DIR") else []
+    for pattern in _CANDIDATES:
+        dirs += sorted(glob.glob(pattern))
+    return [d for d in dirs if os.path.isfile(os.path.join(d, "yade", "__init__.py"))]
+
+
+def import_yade():
+    """Import YADE and return the ``yade`` module.
+
+    Raises
+    ------
+    YadeNotFoundError
+        If YADE is not installed; the message says how to install it.
+    """
+    if "yade" in sys.modules and hasattr(sys.modules["yade"], "Omega"):
+        return sys.modules["yade"]
+    dirs = yade_library_dirs()
+    if not dirs:
+        raise YadeNotFoundError(
+            "YADE's Python libraries were not found (looked in "
+            + ", ".join(_CANDIDATES)
+            + "). Install them with `apt-get install yade python3-yade` (or run "
+            "tools/bootstrap.sh), or set YADE_PY_DIR to the folder that holds yade/__init__.py."
+        )
+    if dirs[0] not in sys.path:
+        sys.path.insert(1, dirs[0])
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import yade  # noqa: F401  (registers the wrapper classes)
+        import yade.utils  # noqa: F401
+    except ImportError as exc:
+        raise YadeNotFoundError(
+            f"YADE was found in {dirs[0]} but could not be imported: {exc}. It must run on "
+            "Debian's /usr/bin/python3 (the interpreter YADE is built for)."
+        ) from exc
+    return sys.modules["yade"]
