@@ -1,0 +1,118 @@
+"""``yade-fe2 fe2 biaxial``: the FE² biaxial test of the paper (§5) with GEM cells or a test law.
+
+Examples::
+
+    yade-fe2 fe2 biaxial --sigma3 2e5 --axial-strain 0.05 --steps 50 --mesh 4x8 --law gem --workers 2 --out out/b02
+    yade-fe2 fe2 biaxial --law toy --steps 20 --out out/toy --json
+    mpirun -n 4 yade-fe2 fe2 biaxial --mpi --law gem --out out/mpi
+    yade-fe2 fe2 biaxial ... --out out/b02 --resume        # continue after a crash
+"""
+import logging
+import os
+import sys
+
+from ..cli import add_json_flag
+
+
+def add_parser(sub):
+    p = sub.add_parser("fe2", help="FE² macro analyses (scikit-fem model, a cell at every Gauss point)",
+                       description="FE² macro analyses: scikit-fem plane-strain model with a point law "
+                                   "(GEM cell) at every Gauss point. SI units, compression negative.")
+    cases = p.add_subparsers(dest="case", required=True, metavar="CASE")
+    b = cases.add_parser("biaxial", help="drained biaxial test of a 5 cm x 10 cm specimen (paper §5)",
+                         description="FE² drained biaxial test: bottom fixed vertically, top displaced "
+                                     "down, confining pressure on the sides, rough platens unless --smooth.")
+    g = b.add_argument_group("test")
+    g.add_argument("--sigma3", type=float, default=2e5, help="confining pressure σ3 [Pa] (default 2e5)")
+    g.add_argument("--axial-strain", type=float, default=0.05, help="final axial strain, compression magnitude (default 0.05)")
+    g.add_argument("--steps", type=int, default=50, help="number of load steps (default 50)")
+    g.add_argument("--width", type=float, default=0.05, help="specimen width [m] (default 0.05)")
+    g.add_argument("--height", type=float, default=0.10, help="specimen height [m] (default 0.10)")
+    g.add_argument("--smooth", action="store_true", help="smooth platens (default: rough, laterally fixed)")
+    g = b.add_argument_group("discretisation and material")
+    g.add_argument("--mesh", default="4x8", help="elements across x height, NXxNY (default 4x8)")
+    g.add_argument("--element", default="q4", help="q4 (bilinear), q8 (serendipity) or q9 (biquadratic); default q4")
+    g.add_argument("--law", default="gem", help="gem (GEM cells), elastic or toy (nonlinear elastic test law); default gem")
+    g.add_argument("--grains", type=int, default=200, help="grains per GEM cell (default 200)")
+    g.add_argument("--seed", type=int, default=0, help="random seed of the cells (default 0)")
+    g.add_argument("--heterogeneous", action="store_true", help="a different random cell at every Gauss point")
+    g = b.add_argument_group("solver")
+    g.add_argument("--tol", type=float, default=1e-6, help="relative force residual tolerance (default 1e-6)")
+    g.add_argument("--max-iter", type=int, default=20, help="Newton iterations per step before a cutback (default 20)")
+    g.add_argument("--max-cutbacks", type=int, default=6, help="halvings of a failing step (default 6)")
+    g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
+    g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
+    g = b.add_argument_group("output")
+    g.add_argument("--out", required=True, help="output folder")
+    g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl (fresh start if none)")
+    g.add_argument("--overwrite", action="store_true", help="start afresh even if OUT holds a run")
+    g.add_argument("--save-cells", default="centre", help="Gauss points whose cell is saved every step: centre, none or i,j,k")
+    g.add_argument("--plot-every", type=int, default=None, help="redraw the PNGs every N steps (default steps/10)")
+    g.add_argument("--no-vtk", action="store_true", help="do not write the VTK series")
+    g.add_argument("--no-hdf5", action="store_true", help="do not write results.h5")
+    g.add_argument("--no-plots", action="store_true", help="do not draw PNGs")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_flag(b)
+    b.set_defaults(run=run)
+
+
+def _progress_bar(steps, enabled):
+    if not enabled:
+        return None, lambda: None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # plain lines instead of a bar
+        def report(step, total, rec):
+            print(f"step {step}/{total}  iterations {rec['iterations']}  wall {rec['wall_time']:.1f} s",
+                  file=sys.stderr, flush=True)
+        return report, lambda: None
+    bar = tqdm(total=steps, unit="step", file=sys.stderr, dynamic_ncols=True, disable=None)
+
+    def report(step, total, rec):
+        bar.n = step
+        bar.set_postfix(it=rec["iterations"], cut=rec["cutbacks"], refresh=False)
+        bar.refresh()
+    return report, bar.close
+
+
+def run(args):
+    from ..fe2.biaxial import run_biaxial
+
+    mode = "mpi" if args.mpi else ("processes" if args.workers > 1 else "serial")
+    root = True
+    if args.mpi:
+        from mpi4py import MPI
+
+        root = MPI.COMM_WORLD.Get_rank() == 0
+    logger = logging.getLogger("yade_fe2.fe2")
+    handler = None
+    if root:
+        os.makedirs(args.out, exist_ok=True)
+        handler = logging.FileHandler(os.path.join(args.out, "newton.log"))
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    progress, close = _progress_bar(args.steps, root and not args.quiet)
+    try:
+        summary = run_biaxial(
+            args.out, sigma3=args.sigma3, axial_strain=args.axial_strain, steps=args.steps,
+            mesh=args.mesh, element=args.element, width=args.width, height=args.height,
+            smooth=args.smooth, law=args.law, grains=args.grains, seed=args.seed,
+            heterogeneous=args.heterogeneous, mode=mode, workers=args.workers, resume=args.resume,
+            overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
+            hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,
+            max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,
+        )
+    finally:
+        close()
+        if handler is not None:
+            logger.removeHandler(handler)
+            handler.close()
+    if summary is None:  # MPI rank other than 0: rank 0 reports
+        args.json = False
+        return {}
+    if not args.json:
+        print(f"peak deviator {summary['peak_deviator'] / 1e6:.4g} MPa at axial strain "
+              f"{100 * summary['axial_strain_at_peak']:.3g} %, {summary['newton_iterations']} Newton "
+              f"iterations, {summary['wall_time']:.1f} s; outputs in {args.out}")
+    return summary

@@ -1,0 +1,28 @@
+"""FE² macro layer: a scikit-fem plane-strain model whose Gauss points are point laws (GEM cells).
+
+- :mod:`.laws` — the point-law protocol, :class:`LinearElastic`, :class:`HyperbolicElastic`.
+- :mod:`.points` — all Gauss-point laws of a model: serial, worker processes, MPI ranks.
+- :mod:`.model` — :class:`Model` (mesh, element, BCs, assembly from per-point arrays) and
+  :class:`Solver` (displacement-controlled load steps, Newton–Raphson, cutback, checkpoints).
+- :mod:`.driver` — :func:`run_problem`: points + resume + solve for any boundary value problem.
+- :mod:`.biaxial` — the paper's biaxial test, :func:`run_biaxial`.
+- :mod:`.output`, :mod:`.checkpoint` — VTK/HDF5/PNG/cell outputs and atomic restart files.
+- :mod:`.pointtest` — single-point element tests of a law.
+"""
+from .biaxial import (BiaxialCase, ElasticFactory, GemFactory, HyperbolicFactory, biaxial_model,
+                      law_factory, parse_mesh, run_biaxial)
+from .checkpoint import load_checkpoint, save_checkpoint
+from .driver import run_problem
+from .laws import HyperbolicElastic, LinearElastic, isotropic_stress, plane_strain_stiffness
+from .model import ELEMENTS, Model, Solver, StepRecord
+from .points import MPIPoints, PointSet, ProcessPoints, SerialPoints, WorkerError, make_points
+from .pointtest import drained_biaxial
+
+__all__ = [
+    "Model", "Solver", "StepRecord", "ELEMENTS", "run_problem",
+    "LinearElastic", "HyperbolicElastic", "isotropic_stress", "plane_strain_stiffness",
+    "PointSet", "SerialPoints", "ProcessPoints", "MPIPoints", "make_points", "WorkerError",
+    "BiaxialCase", "biaxial_model", "parse_mesh", "run_biaxial", "law_factory",
+    "ElasticFactory", "HyperbolicFactory", "GemFactory",
+    "save_checkpoint", "load_checkpoint", "drained_biaxial",
+]

@@ -1,0 +1,388 @@
+"""The paper's FE² biaxial test (§5): a plane-strain specimen compressed between platens under a
+confining pressure, built on the general :class:`~yade_fe2.fe2.model.Model` API.
+
+Specimen ``width × height`` (default 5 cm × 10 cm); bottom fixed vertically; top displaced down
+to the axial strain ``axial_strain``; rough platens (top and bottom laterally fixed) or smooth
+(only the bottom node nearest the centre fixed laterally); the confining pressure ``σ3`` acts on
+the sides as a dead pressure (traction ``-σ3 n``, reference normals). The laws start at
+``σ0 = -σ3 I``, so the initial state is in equilibrium with the side load and an equal top
+reaction.
+
+Curve (``curve.csv``, the columns of :mod:`yade_fe2.curves`): ``eyy = ΔH/H0`` (negative in
+compression), ``syy = P/L`` with P the sum of the top reactions (per thickness), ``sxx = -σ3``,
+``q`` the deviator, ``ev = 1 - V/V0`` with V the area of the deformed mesh, ``exx`` the mean
+lateral strain ``V/(V0 (1 + eyy)) - 1``, point-averaged ``coordination``, ``sliding_fraction``
+and ``void_ratio`` (NaN if the laws do not report them), Newton ``iterations``, the final
+``residual`` and ``wall_time``.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import os
+import re
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import skfem
+
+from ..curves import CurveWriter, derived
+from ..errors import InputError
+from .driver import run_problem
+from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
+from .model import ELEMENTS, Model
+from .output import CellSnapshots, Hdf5Results, Plots, VtkSeries
+
+__all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
+           "HyperbolicFactory", "GemFactory", "law_factory", "run_biaxial", "LAWS"]
+
+log = logging.getLogger("yade_fe2.fe2")
+
+LAWS = ("gem", "elastic", "toy")
+
+
+def parse_mesh(spec):
+    """``"NXxNY"`` (or a pair) -> ``(nx, ny)`` elements across the width and the height."""
+    if isinstance(spec, str):
+        m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", spec)
+        if not m:
+            raise InputError(f"mesh must be given as NXxNY (elements across x height), e.g. 4x8; got {spec!r}")
+        nx, ny = int(m.group(1)), int(m.group(2))
+    else:
+        try:
+            nx, ny = (int(v) for v in spec)
+        except (TypeError, ValueError):
+            raise InputError(f"mesh must be a pair (nx, ny) or 'NXxNY', got {spec!r}") from None
+    if nx < 1 or ny < 1:
+        raise InputError(f"mesh needs at least one element each way, got {nx}x{ny}")
+    return nx, ny
+
+
+@dataclass
+class BiaxialCase:
+    """Geometry, loading and discretisation of the biaxial test (SI units)."""
+
+    sigma3: float = 2.0e5
+    axial_strain: float = 0.05
+    steps: int = 50
+    mesh: tuple = (4, 8)
+    element: str = "q4"
+    width: float = 0.05
+    height: float = 0.10
+    smooth: bool = False
+
+    def __post_init__(self):
+        self.mesh = parse_mesh(self.mesh)
+        if not (isinstance(self.sigma3, (int, float)) and math.isfinite(self.sigma3) and self.sigma3 > 0):
+            raise InputError(f"sigma3 (confining pressure) must be a positive number of Pa, got {self.sigma3!r}")
+        if not (isinstance(self.axial_strain, (int, float)) and 0 < self.axial_strain < 0.5):
+            raise InputError(f"axial_strain must be in (0, 0.5) (compression magnitude), got {self.axial_strain!r}")
+        if not (isinstance(self.steps, (int, np.integer)) and not isinstance(self.steps, bool) and self.steps >= 1):
+            raise InputError(f"steps must be an integer >= 1, got {self.steps!r}")
+        if self.element not in ELEMENTS:
+            raise InputError(f"unknown element {self.element!r}; use one of {', '.join(ELEMENTS)}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} must be a positive length in m, got {v!r}")
+        self.sigma3 = float(self.sigma3)
+        self.axial_strain = float(self.axial_strain)
+        self.steps = int(self.steps)
+
+
+def biaxial_model(case):
+    """The :class:`Model` of a :class:`BiaxialCase`, and the top vertical DOFs."""
+    W, H = case.width, case.height
+    nx, ny = case.mesh
+    mesh = skfem.MeshQuad.init_tensor(np.linspace(0.0, W, nx + 1), np.linspace(0.0, H, ny + 1))
+    model = Model(mesh, case.element)
+    tol = 1e-9 * max(W, H)
+    bottom = lambda x: np.abs(x[1]) < tol          # noqa: E731
+    top = lambda x: np.abs(x[1] - H) < tol         # noqa: E731
+    sides = lambda x: (np.abs(x[0]) < tol) | (np.abs(x[0] - W) < tol)  # noqa: E731
+    model.fix(bottom, "y")
+    model.fix(top, "y", value=-case.axial_strain * H)
+    if case.smooth:
+        model.fix(("dofs", model.dofs_near((0.5 * W, 0.0), "x")))
+    else:
+        model.fix(bottom, "x")
+        model.fix(top, "x")
+    model.add_traction(sides, pressure=case.sigma3)
+    return model, model.dofs(top, "y")
+
+
+class BiaxialCurve:
+    """Observer writing the specimen curve ``curve.csv`` (see the module docstring)."""
+
+    name = "curve"
+
+    def __init__(self, path, model, case, top_dofs):
+        self.path = path
+        self.model = model
+        self.case = case
+        self.top = np.asarray(top_dofs)
+        self.area0 = model.area()
+        self.rows = []
+        self._writer = None
+
+    def start(self, solver, state):
+        self.rows = [] if state is None else [dict(r) for r in state]
+        self._writer = CurveWriter(self.path)
+        for r in self.rows:
+            self._writer.write(r)
+
+    def row(self, solver, rec):
+        m, c = self.model, self.case
+        eyy = float(np.mean(rec.u[self.top])) / c.height
+        P = float(np.sum(rec.reactions[self.top])) / m.thickness
+        ratio = m.area(rec.u) / self.area0
+        exx = ratio / (1.0 + eyy) - 1.0
+        strain = np.array([exx, eyy, 0.0])
+        stress = np.array([-c.sigma3, P / c.width, 0.0])
+        row = {"step": rec.step, "exx": exx, "eyy": eyy, "gxy": 0.0,
+               "sxx": stress[0], "syy": stress[1], "sxy": 0.0}
+        row.update(derived(strain, stress, ratio))
+        w = m.point_volumes
+        for name in ("coordination", "sliding_fraction", "void_ratio"):
+            v = rec.fields.get(name)
+            row[name] = float(np.sum(w * v) / np.sum(w)) if v is not None and np.all(np.isfinite(v)) else math.nan
+        row["iterations"] = rec.iterations
+        row["residual"] = rec.residuals[-1] if rec.residuals else solver.initial_residual
+        row["wall_time"] = rec.wall_time
+        return row
+
+    def record(self, solver, rec):
+        r = self.row(solver, rec)
+        self.rows = [x for x in self.rows if x["step"] < rec.step] + [r]
+        self._writer.write(r)
+
+    def state(self):
+        return [dict(r) for r in self.rows]
+
+    def finish(self, solver):
+        if self._writer is not None:
+            self._writer.close()
+
+
+# ------------------------------------------------------------------------------ law factories
+@dataclass
+class ElasticFactory:
+    """Plane-strain linear elastic points pre-stressed to ``-σ3 I``."""
+
+    sigma3: float
+    young: float = 5.0e7
+    poisson: float = 0.3
+
+    def __call__(self, point):
+        return LinearElastic(self.young, self.poisson, stress0=isotropic_stress(self.sigma3))
+
+
+@dataclass
+class HyperbolicFactory:
+    """:class:`~yade_fe2.fe2.laws.HyperbolicElastic` points pre-stressed to ``-σ3 I``.
+
+    The shear strength is ``tau_max = σ3 sinφ / (1 - sinφ)`` (the Mohr–Coulomb radius at σ3 for
+    the friction angle ``phi_deg``). ``heterogeneity`` > 0 scales the shear modulus and
+    strength of every point by an independent factor ``exp(heterogeneity · N(0, 1))`` drawn
+    from ``(seed, point)``. ``delay`` and ``max_dstrain`` are passed to the law (testing)."""
+
+    sigma3: float
+    bulk: float = 4.8e7
+    shear: float = 1.9e7
+    phi_deg: float = 30.0
+    heterogeneity: float = 0.0
+    seed: int = 0
+    delay: float = 0.0
+    delay_points: int = 1
+    max_dstrain: float = math.inf
+
+    def __call__(self, point):
+        s = math.sin(math.radians(self.phi_deg))
+        tau = self.sigma3 * s / (1.0 - s)
+        f = 1.0
+        if self.heterogeneity:
+            f = math.exp(self.heterogeneity * np.random.default_rng([self.seed, point]).standard_normal())
+        return HyperbolicElastic(self.bulk, self.shear * f, tau * f, stress0=isotropic_stress(self.sigma3),
+                                 max_dstrain=self.max_dstrain,
+                                 delay=self.delay if point < self.delay_points else 0.0)
+
+
+@dataclass
+class GemFactory:
+    """GEM cells: ``yade_fe2.packing.pack_cell(grains, seed=..., p0=p0)`` then
+    ``yade_fe2.gem_law.GemLaw.consolidated(cell, σ3)``. Homogeneous: one cell (seed ``seed``)
+    copied to every point (packed once per process); heterogeneous: point ``i`` gets its own
+    random cell, seeded from ``(seed, i)``. ``options`` go to ``GemLaw.consolidated``."""
+
+    sigma3: float
+    grains: int = 200
+    seed: int = 0
+    heterogeneous: bool = False
+    p0: float = 2.0e5
+    options: dict = field(default_factory=dict)
+
+    def cell_seed(self, point):
+        if not self.heterogeneous:
+            return int(self.seed)
+        return int(np.random.SeedSequence([int(self.seed), int(point)]).generate_state(1)[0])
+
+    def make(self, point):
+        """Pack and consolidate the cell of ``point`` (the one place that calls the micro API)."""
+        try:
+            from ..gem_law import GemLaw
+            from ..packing import pack_cell
+        except ModuleNotFoundError as exc:
+            if exc.name not in ("yade_fe2.gem_law", "yade_fe2.packing"):
+                raise
+            raise InputError(f"the GEM point law needs {exc.name}, which this installation lacks; "
+                             "use --law toy or --law elastic meanwhile") from exc
+
+        cell = pack_cell(self.grains, seed=self.cell_seed(point), p0=self.p0)
+        return GemLaw.consolidated(cell, self.sigma3, **self.options)
+
+    def __call__(self, point):
+        if self.heterogeneous:
+            return self.make(point)
+        proto = self.__dict__.get("_proto")
+        if proto is None:
+            proto = self.__dict__["_proto"] = self.make(point)
+        return copy.deepcopy(proto)
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_proto"}
+
+
+def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False):
+    """The factory of a named law: ``"gem"``, ``"elastic"`` or ``"toy"`` (HyperbolicElastic)."""
+    if law == "gem":
+        if not (isinstance(grains, int) and grains >= 2):
+            raise InputError(f"grains must be an integer >= 2, got {grains!r}")
+        return GemFactory(sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous)
+    if law == "elastic":
+        if heterogeneous:
+            raise InputError("--heterogeneous needs --law gem or toy (the elastic law has no randomness)")
+        return ElasticFactory(sigma3)
+    if law == "toy":
+        return HyperbolicFactory(sigma3, heterogeneity=0.1 if heterogeneous else 0.0, seed=seed)
+    raise InputError(f"unknown law {law!r}; use one of {', '.join(LAWS)}")
+
+
+# ------------------------------------------------------------------------------ the run
+def _cell_points(model, case, save_cells):
+    if save_cells in (None, "none", ""):
+        return []
+    if save_cells == "centre" or save_cells == "center":
+        return [model.nearest_point((0.5 * case.width, 0.5 * case.height))]
+    try:
+        pts = [int(v) for v in (save_cells.split(",") if isinstance(save_cells, str) else save_cells)]
+    except (TypeError, ValueError):
+        raise InputError(f"save_cells must be 'centre', 'none' or point indices, got {save_cells!r}") from None
+    bad = [p for p in pts if not 0 <= p < model.n_points]
+    if bad:
+        raise InputError(f"save_cells: points {bad} outside 0..{model.n_points - 1}")
+    return pts
+
+
+def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0,
+                heterogeneous=False, mode="serial", workers=1, resume=False, overwrite=False,
+                save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
+                tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, **case_kw):
+    """Run the FE² biaxial test and write its outputs to the folder ``out``.
+
+    Parameters
+    ----------
+    out : str
+        Output folder: ``curve.csv``, ``mesh.pvd``/``points.pvd`` + ``vtk/``, ``results.h5``,
+        ``curve.png``/``mesh.png``/``gamma_max.png``, ``cells/`` and ``checkpoint.pkl``.
+    case : BiaxialCase, optional
+        Or its fields as keywords (``sigma3``, ``axial_strain``, ``steps``, ``mesh``,
+        ``element``, ``smooth``, ``width``, ``height``).
+    law : {"gem", "elastic", "toy"}
+        Named law (see :func:`law_factory`), unless ``factory`` is given.
+    factory : callable, optional
+        Any picklable ``factory(point_index) -> PointLaw`` (its ``repr`` enters the run config).
+    mode, workers
+        ``"serial"``, ``"processes"`` (``workers`` processes) or ``"mpi"``.
+    resume : bool
+        Continue from ``out/checkpoint.pkl`` (fresh start if there is none).
+    overwrite : bool
+        Allow a fresh run over a folder that holds a checkpoint.
+    save_cells : "centre", "none" or list of int
+        Gauss points whose committed cell is saved after every step.
+    vtk, hdf5, plots, plot_every
+        Output switches; PNGs every ``plot_every`` steps (default steps/10) and at the end.
+
+    Returns
+    -------
+    dict
+        Summary (``peak_deviator``, ``axial_strain_at_peak``, ``wall_time``,
+        ``newton_iterations``, ...), or None on MPI ranks other than 0.
+    """
+    if case is None:
+        case = BiaxialCase(**case_kw)
+    elif case_kw:
+        raise InputError("give either case= or the case fields as keywords, not both")
+    if mode not in ("serial", "processes", "mpi"):
+        raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
+    if factory is None:
+        factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous)
+        law_desc = repr(factory)
+    else:
+        law_desc = repr(factory)
+    model, top = biaxial_model(case)
+    cells = _cell_points(model, case, save_cells)
+    checkpoint = os.path.join(out, "checkpoint.pkl")
+    is_root = True
+    if mode == "mpi":
+        if comm is None:
+            from mpi4py import MPI
+
+            comm = MPI.COMM_WORLD
+        is_root = comm.Get_rank() == 0
+    if is_root:
+        os.makedirs(out, exist_ok=True)
+        if os.path.exists(checkpoint) and not (resume or overwrite):
+            raise InputError(f"{out!r} already holds a run (checkpoint.pkl); pass --resume to continue "
+                             "it, --overwrite to start again, or choose another output folder")
+    config = {"case": asdict(case), "law": law_desc, "tol": tol, "max_iter": max_iter,
+              "max_cutbacks": max_cutbacks, "model": model.describe()}
+    curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
+
+    def observers(points):
+        obs = [curve]
+        if vtk:
+            obs.append(VtkSeries(out, model))
+        if hdf5:
+            obs.append(Hdf5Results(os.path.join(out, "results.h5"), model, config, curve))
+        if plots:
+            every = plot_every or max(1, case.steps // 10)
+            obs.append(Plots(out, model, curve, every=every))
+        if cells:
+            obs.append(CellSnapshots(os.path.join(out, "cells"), points, cells))
+        return obs
+
+    solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
+                         resume=resume, config=config, observers=observers, tol=tol,
+                         max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm)
+    if solver is None:
+        return None
+    rows = curve.rows
+    q = np.array([r["q"] for r in rows])
+    k = int(np.argmax(q))
+    return {
+        "out": out,
+        "peak_deviator": float(q[k]),
+        "axial_strain_at_peak": float(-rows[k]["eyy"]),
+        "peak_stress_ratio": float(rows[k]["stress_ratio"]),
+        "final_ev": float(rows[-1]["ev"]),
+        "wall_time": float(rows[-1]["wall_time"]),
+        "newton_iterations": int(sum(r["iterations"] for r in rows)),
+        "steps": case.steps,
+        "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
+        "points": model.n_points,
+        "elements": model.n_elements,
+        "initial_residual": float(solver.initial_residual),
+        "resumed": bool(solver.resumed),
+        "cells_saved": cells,
+    }

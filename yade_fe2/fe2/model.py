@@ -1,0 +1,516 @@
+"""Plane-strain small-strain macro model on a scikit-fem quadrilateral mesh, and its Newton solver.
+
+The material enters only through per-Gauss-point arrays: stresses ``(n, 3)`` and tangents
+``(n, 3, 3)`` (Voigt, engineering shear), produced by a :class:`~yade_fe2.fe2.points.PointSet`.
+Gauss point ``p`` is quadrature point ``q`` of element ``e`` with ``p = e * nqp + q``.
+
+Loads are applied in steps under a load factor ``λ`` running from 0 to 1: prescribed
+displacements are ``λ · value``; tractions are *dead* (present from the start, in equilibrium
+with the initial stress of the laws) or *proportional* (``λ · traction``). The mesh stays the
+reference configuration (small strain); :meth:`Model.area` integrates ``det(I + ∇u)`` for the
+area of the deformed mesh.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS2, ElementVector,
+                   FacetBasis, LinearForm, MeshQuad, MeshQuad2, condense, solve)
+
+from ..errors import ConvergenceError, InputError
+
+__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS"]
+
+log = logging.getLogger("yade_fe2.fe2")
+
+#: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
+ELEMENTS = {
+    "q4": (ElementQuad1, 2),   # bilinear, 2×2 Gauss
+    "q8": (ElementQuadS2, 4),  # serendipity, 3×3 Gauss
+    "q9": (ElementQuad2, 4),   # Lagrange biquadratic, 3×3 Gauss
+}
+
+
+def voigt(grad):
+    """Voigt strain ``(ε_xx, ε_yy, γ_xy)`` of a displacement gradient ``grad[i][j] = ∂u_i/∂x_j``."""
+    return (grad[0][0], grad[1][1], grad[0][1] + grad[1][0])
+
+
+@LinearForm
+def _internal_force(v, w):
+    e = voigt(v.grad)
+    s = w["stress"]
+    return s[0] * e[0] + s[1] * e[1] + s[2] * e[2]
+
+
+@BilinearForm
+def _tangent_stiffness(u, v, w):
+    eu = voigt(u.grad)
+    ev = voigt(v.grad)
+    C = w["tangent"]
+    return sum(C[i][j] * eu[j] * ev[i] for i in range(3) for j in range(3))
+
+
+@LinearForm
+def _traction_load(v, w):
+    t = w["traction"]
+    return t[0] * v[0] + t[1] * v[1]
+
+
+class Model:
+    """A plane-strain, small-strain boundary value problem on a quadrilateral mesh.
+
+    Parameters
+    ----------
+    mesh : skfem.MeshQuad or skfem.MeshQuad2
+        The mesh, reference configuration [m].
+    element : {"q4", "q8", "q9"}
+        Bilinear, serendipity quadratic or biquadratic Lagrange displacement element; full
+        Gauss integration (2×2 or 3×3).
+    thickness : float
+        Out-of-plane thickness [m]; forces and reactions are for this thickness
+        (1: per metre).
+
+    Examples
+    --------
+    >>> import numpy as np, skfem
+    >>> m = Model(skfem.MeshQuad.init_tensor(np.linspace(0, 1, 3), np.linspace(0, 2, 5)))
+    >>> m.n_points
+    32
+    >>> m.fix(lambda x: np.isclose(x[1], 0.0), "y")
+    >>> m.add_traction(lambda x: np.isclose(x[0], 1.0), pressure=1e5)
+    """
+
+    def __init__(self, mesh, element="q4", thickness=1.0):
+        if not isinstance(mesh, (MeshQuad, MeshQuad2)):
+            raise InputError(f"the mesh must be a scikit-fem MeshQuad or MeshQuad2, got {type(mesh).__name__}")
+        if element not in ELEMENTS:
+            raise InputError(f"unknown element {element!r}; use one of {', '.join(ELEMENTS)}")
+        if not (np.isfinite(thickness) and thickness > 0):
+            raise InputError(f"thickness must be a positive number, got {thickness!r}")
+        self.mesh = mesh
+        self.element = element
+        self.thickness = float(thickness)
+        cls, self.intorder = ELEMENTS[element]
+        self._elem = ElementVector(cls())
+        self.basis = Basis(mesh, self._elem, intorder=self.intorder)
+        self.n_elements = self.basis.nelems
+        self.n_qp = self.basis.X.shape[1]
+        self.n_points = self.n_elements * self.n_qp
+        self.n_dofs = self.basis.N
+        xy = self.basis.global_coordinates().value  # (2, ne, nq)
+        self.point_coords = xy.reshape(2, -1).T.copy()
+        #: volume (area × thickness) represented by each Gauss point [m³]
+        self.point_volumes = (self.basis.dx * self.thickness).reshape(-1).copy()
+        self.point_elements = np.repeat(np.arange(self.n_elements), self.n_qp)
+        self._dirichlet = {}
+        self._dead = np.zeros(self.n_dofs)
+        self._proportional = np.zeros(self.n_dofs)
+
+    # ---------------------------------------------------------------- boundary conditions
+    def facets(self, where):
+        """Boundary facet indices: a callable ``x -> bool`` on facet midpoints, a name of
+        ``mesh.boundaries`` or an array of facet indices."""
+        if callable(where):
+            f = self.mesh.facets_satisfying(where, boundaries_only=True)
+        elif isinstance(where, str):
+            if not self.mesh.boundaries or where not in self.mesh.boundaries:
+                raise InputError(f"the mesh has no boundary named {where!r}")
+            f = self.mesh.boundaries[where]
+        else:
+            f = np.asarray(where, int).reshape(-1)
+        if len(f) == 0:
+            raise InputError(f"no boundary facet matches {where!r}")
+        return np.asarray(f)
+
+    def dofs(self, where, component=None):
+        """Displacement DOFs on the facets ``where`` (``component`` "x", "y" or None for both)."""
+        view = self.basis.get_dofs(self.facets(where))
+        return self._component(view, component)
+
+    def dofs_near(self, point, component=None):
+        """The DOFs of the mesh node nearest to ``point`` (x, y)."""
+        locs = self.basis.doflocs
+        nodal = self.basis.nodal_dofs  # (2, n_nodes)
+        d = np.hypot(locs[0, nodal[0]] - point[0], locs[1, nodal[0]] - point[1])
+        node = int(np.argmin(d))
+        comp = {"x": [0], "y": [1], None: [0, 1]}
+        if component not in comp:
+            raise InputError(f"component must be 'x', 'y' or None, got {component!r}")
+        return nodal[comp[component], node]
+
+    @staticmethod
+    def _component(view, component):
+        if component is None:
+            return np.asarray(view.all())
+        names = {"x": "u^1", "y": "u^2"}
+        if component not in names:
+            raise InputError(f"component must be 'x', 'y' or None, got {component!r}")
+        return np.asarray(view.all(names[component]))
+
+    def fix(self, where, component=None, value=0.0):
+        """Prescribe the displacement ``λ · value`` [m] of ``component`` on the facets ``where``
+        (``where`` may also be an array of DOF indices wrapped as ``("dofs", array)``)."""
+        if isinstance(where, tuple) and len(where) == 2 and where[0] == "dofs":
+            dofs = np.asarray(where[1], int).reshape(-1)
+        else:
+            dofs = self.dofs(where, component)
+        if not np.isfinite(value):
+            raise InputError(f"prescribed displacement must be finite, got {value!r}")
+        for d in dofs:
+            self._dirichlet[int(d)] = float(value)
+
+    def add_traction(self, where, traction=None, pressure=None, proportional=False):
+        """Add a surface load on the facets ``where``.
+
+        Give either ``traction`` (tx, ty) [Pa] or ``pressure`` p [Pa] (traction ``-p n`` with
+        the reference outward normal: no follower effect); each may be a constant or a
+        callable of the coordinates ``x`` (2, ...). A *dead* load (default) is present from
+        the start; a ``proportional`` one is scaled by the load factor λ.
+        """
+        if (traction is None) == (pressure is None):
+            raise InputError("give exactly one of traction=(tx, ty) or pressure=p")
+        fb = FacetBasis(self.mesh, self._elem, facets=self.facets(where), intorder=self.intorder + 2)
+        x = fb.global_coordinates().value
+        n = fb.normals.value
+        if pressure is not None:
+            p = pressure(x) if callable(pressure) else float(pressure)
+            if not np.all(np.isfinite(p)):
+                raise InputError(f"pressure must be finite, got {pressure!r}")
+            t = -p * n
+        else:
+            t = traction(x) if callable(traction) else np.asarray(traction, float).reshape(2, 1, 1) * np.ones_like(x)
+            if not np.all(np.isfinite(t)):
+                raise InputError(f"traction must be finite, got {traction!r}")
+        f = _traction_load.assemble(fb, traction=np.asarray(t, float)) * self.thickness
+        if proportional:
+            self._proportional += f
+        else:
+            self._dead += f
+
+    @property
+    def dirichlet_dofs(self):
+        """Sorted prescribed DOFs."""
+        return np.array(sorted(self._dirichlet), int)
+
+    @property
+    def free_dofs(self):
+        """DOFs that are not prescribed."""
+        return np.setdiff1d(np.arange(self.n_dofs), self.dirichlet_dofs)
+
+    def prescribed(self, lam):
+        """``(dofs, values)``: the prescribed displacements at load factor ``lam``."""
+        dofs = self.dirichlet_dofs
+        return dofs, lam * np.array([self._dirichlet[d] for d in dofs], float)
+
+    def external_force(self, lam):
+        """External nodal forces at load factor ``lam`` [N]."""
+        return self._dead + lam * self._proportional
+
+    # ---------------------------------------------------------------- per-point operators
+    def _qp(self, arr, shape):
+        return np.ascontiguousarray(np.moveaxis(np.asarray(arr, float).reshape(self.n_elements, self.n_qp, *shape), (0, 1), (-2, -1)))
+
+    def strain(self, u):
+        """Voigt strain ``(n_points, 3)`` of the displacement ``u`` at the Gauss points."""
+        g = self.basis.interpolate(np.asarray(u, float)).grad
+        return np.stack([c.reshape(-1) for c in voigt(g)], axis=1)
+
+    def internal_force(self, stress):
+        """Nodal internal forces ``∫ Bᵀσ`` [N] of the per-point stresses ``(n_points, 3)``."""
+        return _internal_force.assemble(self.basis, stress=self._qp(stress, (3,))) * self.thickness
+
+    def stiffness(self, tangent):
+        """Tangent stiffness ``∫ Bᵀ C B`` (sparse) of the per-point tangents ``(n_points, 3, 3)``."""
+        return _tangent_stiffness.assemble(self.basis, tangent=self._qp(tangent, (3, 3))) * self.thickness
+
+    def element_areas(self, u=None):
+        """Areas of the (deformed, if ``u`` is given) elements, ``∫ det(I + ∇u)`` [m²]."""
+        if u is None:
+            return self.basis.dx.sum(axis=1)
+        g = self.basis.interpolate(np.asarray(u, float)).grad
+        det = (1 + g[0][0]) * (1 + g[1][1]) - g[0][1] * g[1][0]
+        return (det * self.basis.dx).sum(axis=1)
+
+    def area(self, u=None):
+        """Area of the (deformed) mesh [m²]."""
+        return float(self.element_areas(u).sum())
+
+    def nearest_point(self, xy):
+        """Index of the Gauss point nearest to ``xy``."""
+        d = np.hypot(self.point_coords[:, 0] - xy[0], self.point_coords[:, 1] - xy[1])
+        return int(np.argmin(d))
+
+    def describe(self):
+        """A JSON-friendly summary of the discretisation."""
+        return {"element": self.element, "elements": self.n_elements, "points": self.n_points,
+                "dofs": self.n_dofs, "thickness": self.thickness}
+
+
+@dataclass
+class StepRecord:
+    """The converged state at the end of a load step (step 0: the initial state)."""
+
+    step: int
+    lam: float
+    u: np.ndarray
+    strain: np.ndarray          # (n_points, 3), total since the start
+    stress: np.ndarray          # (n_points, 3)
+    reactions: np.ndarray       # (n_dofs,), fint - fext (nonzero on prescribed DOFs)
+    fields: dict                # {name: (n_points,)}
+    iterations: int             # Newton iterations (linear solves) of the step, all sub-steps
+    residuals: list             # relative residual after every trial of the step
+    substeps: int
+    cutbacks: int
+    wall_time: float            # since the start of the run (resumed runs included) [s]
+
+
+class Solver:
+    """Load stepping under displacement control with full Newton–Raphson and step cutback.
+
+    Every Newton iteration calls ``points.trial`` with the total strain increment of the step
+    (from the committed state). The first iterate of a step is the linear predictor with the
+    committed tangents. A step whose Newton iteration fails (no convergence in ``max_iter``,
+    divergence, singular tangent, or a point raising :class:`ConvergenceError`) is halved, up
+    to ``max_cutbacks`` times; the sub-steps then run to the end of the step. Increments are
+    exact binary fractions of a step, so a resumed run follows the same path bit for bit.
+
+    Parameters
+    ----------
+    model : Model
+    points : PointSet
+    steps : int
+        Number of equal load steps from λ = 0 to 1.
+    tol : float
+        Convergence tolerance on the relative force residual
+        ``‖r_free‖ / max(‖f_int‖, ‖f_ext‖)`` (f_int over all DOFs, reactions included).
+    max_iter : int
+        Maximum Newton iterations per (sub-)step.
+    max_cutbacks : int
+        Maximum number of halvings of a step.
+    observers : sequence
+        Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
+        ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`).
+    checkpoint : str, optional
+        Path of the checkpoint written after every converged (sub-)step.
+    config : dict, optional
+        Stored in the checkpoint, compared on resume.
+    """
+
+    def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
+                 observers=(), checkpoint=None, config=None, progress=None):
+        if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+            raise InputError(f"steps must be an integer >= 1, got {steps!r}")
+        if not (0 < tol < 1):
+            raise InputError(f"tol must be in (0, 1), got {tol!r}")
+        if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+            raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        if not (isinstance(max_cutbacks, (int, np.integer)) and 0 <= max_cutbacks <= 30):
+            raise InputError(f"max_cutbacks must be an integer in 0..30, got {max_cutbacks!r}")
+        if points.n != model.n_points:
+            raise InputError(f"the point set has {points.n} points, the model {model.n_points}")
+        self.model = model
+        self.points = points
+        self.steps = int(steps)
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self.max_cutbacks = int(max_cutbacks)
+        self.observers = list(observers)
+        self.checkpoint = checkpoint
+        self.config = dict(config or {})
+        self.progress = progress
+        self._unit = 2 ** self.max_cutbacks          # λ = pos / (steps * unit)
+        self._den = self.steps * self._unit
+        self._free = model.free_dofs
+        self._fixed = model.dirichlet_dofs
+        self.records = []
+
+    # ------------------------------------------------------------------ state
+    def _initial_state(self):
+        m = self.model
+        n = m.n_points
+        stress, tangent = self.points.trial(np.zeros((n, 3)))
+        self.u = np.zeros(m.n_dofs)
+        self.pos, self.step, self.level = 0, 0, 0
+        self.stress, self.tangent = np.array(self.points.stress, float), tangent
+        self.fint = m.internal_force(self.stress)
+        self.wall_base = 0.0
+        fext = m.external_force(0.0)
+        self.initial_residual = self._residual(self.fint, fext, self._free)
+        if self.initial_residual > self.tol:
+            log.warning("initial state is not in equilibrium with the loads: relative residual %.3e "
+                        "(the first step will equilibrate it)", self.initial_residual)
+        self._step_iters, self._step_res, self._step_sub, self._step_cut = 0, [], 0, 0
+
+    def _solver_state(self):
+        return {
+            "u": self.u, "pos": self.pos, "step": self.step, "level": self.level,
+            "stress": self.stress, "tangent": self.tangent, "fint": self.fint,
+            "wall_time": self._wall(), "initial_residual": self.initial_residual,
+            "step_stats": (self._step_iters, list(self._step_res), self._step_sub, self._step_cut),
+            "records": [self._summary(r) for r in self.records],
+        }
+
+    def _restore(self, s):
+        self.u, self.pos, self.step, self.level = s["u"], s["pos"], s["step"], s["level"]
+        self.stress, self.tangent, self.fint = s["stress"], s["tangent"], s["fint"]
+        self.wall_base = s["wall_time"]
+        self.initial_residual = s["initial_residual"]
+        self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
+        self.records = list(s["records"])
+
+    @staticmethod
+    def _summary(rec):
+        if isinstance(rec, dict):
+            return rec
+        return {"step": rec.step, "lam": rec.lam, "iterations": rec.iterations,
+                "residuals": list(rec.residuals), "substeps": rec.substeps,
+                "cutbacks": rec.cutbacks, "wall_time": rec.wall_time}
+
+    def _wall(self):
+        return self.wall_base + (time.perf_counter() - self._t0)
+
+    def _save_checkpoint(self):
+        if self.checkpoint is None:
+            return
+        from .checkpoint import save_checkpoint
+
+        save_checkpoint(self.checkpoint, {
+            "config": self.config,
+            "solver": self._solver_state(),
+            "points": self.points.states(),
+            "observers": {o.name: o.state() for o in self.observers},
+        })
+
+    # ------------------------------------------------------------------ Newton
+    @staticmethod
+    def _residual(fint, fext, free=None):
+        r = fint - fext
+        rf = r if free is None else r[free]
+        ref = max(np.linalg.norm(fint), np.linalg.norm(fext), 1e-300)
+        return float(np.linalg.norm(rf) / ref) if np.linalg.norm(rf) > 0 else 0.0
+
+    def _linear_solve(self, K, rhs, x0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                du = solve(*condense(K, rhs, x=x0, D=self._fixed))
+            except Exception as exc:  # singular matrix (scipy warns or raises)
+                raise ConvergenceError(f"the tangent stiffness is singular ({exc})") from None
+        if not np.all(np.isfinite(du)):
+            raise ConvergenceError("the tangent stiffness is singular (non-finite solution)")
+        return du
+
+    def _increment(self, pos_new):
+        """Newton iteration from the committed state to λ = pos_new/den. Returns the trial state."""
+        m = self.model
+        lam = pos_new / self._den
+        fext = m.external_force(lam)
+        dofs, values = m.prescribed(lam)
+        x0 = np.zeros(m.n_dofs)
+        x0[dofs] = values - self.u[dofs]
+        u = self.u + self._linear_solve(m.stiffness(self.tangent), fext - self.fint, x0)
+        iterations, residuals = 1, []
+        while True:
+            deps = m.strain(u - self.u)
+            stress, tangent = self.points.trial(deps)
+            fint = m.internal_force(stress)
+            res = self._residual(fint, fext, self._free)
+            residuals.append(res)
+            log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
+            if not math.isfinite(res):
+                raise ConvergenceError("the force residual is not finite", residual=res)
+            if res <= self.tol:
+                return u, stress, tangent, fint, fext, iterations, residuals
+            if iterations >= self.max_iter:
+                raise ConvergenceError(
+                    f"Newton did not converge in {self.max_iter} iterations (residuals "
+                    + ", ".join(f"{r:.2e}" for r in residuals) + ")", residual=res)
+            if iterations >= 4 and res > residuals[0]:
+                raise ConvergenceError(
+                    "Newton is diverging (residuals " + ", ".join(f"{r:.2e}" for r in residuals) + ")",
+                    residual=res)
+            u = u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
+            iterations += 1
+
+    def _advance(self):
+        """Run the current load step to its end (with cutbacks); commits every sub-step."""
+        end = (self.step + 1) * self._unit
+        while self.pos < end:
+            inc = min(2 ** (self.max_cutbacks - self.level), end - self.pos)
+            try:
+                u, stress, tangent, fint, fext, its, res = self._increment(self.pos + inc)
+            except ConvergenceError as exc:
+                self._step_cut += 1
+                self.level += 1
+                if self.level > self.max_cutbacks:
+                    raise ConvergenceError(
+                        f"load step {self.step + 1} of {self.steps} failed even after "
+                        f"{self.max_cutbacks} cutbacks (sub-step 1/{self._unit} of a step) at "
+                        f"λ = {self.pos / self._den:.6g}: {exc}. Use more --steps, a larger "
+                        "max_cutbacks, or check the point laws.",
+                        residual=exc.residual, state={"step": self.step + 1, "lam": self.pos / self._den},
+                    ) from exc
+                log.warning("step %d: %s; cutting back to 1/%d of a step", self.step + 1, exc, 2 ** self.level)
+                continue
+            self.points.commit()
+            self.u, self.stress, self.tangent, self.fint = u, stress, tangent, fint
+            self.pos += inc
+            self._step_iters += its
+            self._step_res += res
+            self._step_sub += 1
+            if self.pos < end:
+                self._save_checkpoint()
+        self.step += 1
+        self.level = 0
+
+    def _record(self):
+        m = self.model
+        lam = self.pos / self._den
+        rec = StepRecord(
+            step=self.step, lam=lam, u=self.u.copy(), strain=m.strain(self.u), stress=self.stress.copy(),
+            reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
+            iterations=self._step_iters, residuals=list(self._step_res), substeps=self._step_sub,
+            cutbacks=self._step_cut, wall_time=self._wall(),
+        )
+        self._step_iters, self._step_res, self._step_sub, self._step_cut = 0, [], 0, 0
+        for o in self.observers:
+            o.record(self, rec)
+        self.records.append(self._summary(rec))
+        return rec
+
+    # ------------------------------------------------------------------ driver
+    def run(self, resume_from=None):
+        """Run all load steps (from a loaded checkpoint ``resume_from`` if given).
+
+        Returns the list of per-step summaries (dicts: step, lam, iterations, residuals,
+        substeps, cutbacks, wall_time), step 0 being the initial state.
+        """
+        self._t0 = time.perf_counter()
+        if resume_from is None:
+            self._initial_state()
+            for o in self.observers:
+                o.start(self, None)
+            self._record()
+            self._save_checkpoint()
+        else:
+            self._restore(resume_from["solver"])
+            states = resume_from.get("observers", {})
+            for o in self.observers:
+                o.start(self, states.get(o.name))
+        if self.progress is not None:
+            self.progress(self.step, self.steps, self.records[-1])
+        while self.step < self.steps:
+            self._advance()
+            self._record()
+            self._save_checkpoint()
+            if self.progress is not None:
+                self.progress(self.step, self.steps, self.records[-1])
+        for o in self.observers:
+            o.finish(self)
+        return self.records

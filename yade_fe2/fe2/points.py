@@ -1,0 +1,456 @@
+"""The set of all Gauss-point laws of a macro model: serial, worker processes, or MPI ranks.
+
+Points are independent within a Newton iteration. A point set *owns* its laws: they are built
+where they live (in the worker process or on the MPI rank) from a picklable factory
+``factory(point_index) -> PointLaw``, and only strain increments go in and stresses and tangents
+come out. Every implementation gives bitwise the same results, because each law computes the
+same thing wherever it lives and the results are gathered in point order.
+
+The common interface (:class:`PointSet`)::
+
+    stress, tangent = points.trial(dstrain)   # (n, 3) in; (n, 3), (n, 3, 3) out
+    points.commit()
+    points.stress                             # committed stress (n, 3)
+    points.fields()                           # {name: (n,) array}, NaN where a law lacks it
+    points.states()                           # [bytes] one pickled committed law per point
+    points.save_cells({point: path})          # law.cell.save(path) where the law lives
+    points.close()
+
+``states()`` is what a checkpoint stores; any point set can be rebuilt from it
+(``states=...``), whatever the mode and number of workers that wrote it.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import pickle
+import traceback
+
+import numpy as np
+
+from ..errors import ConvergenceError, Fe2Error, InputError
+
+__all__ = [
+    "PointSet", "SerialPoints", "ProcessPoints", "MPIPoints", "make_points", "partition",
+    "WorkerError",
+]
+
+
+class WorkerError(Fe2Error, RuntimeError):
+    """A worker process or MPI rank died or raised an unexpected error."""
+
+
+def partition(n, parts):
+    """Split ``range(n)`` into ``parts`` contiguous blocks of near-equal size (index arrays)."""
+    parts = max(1, min(int(parts), max(n, 1)))
+    bounds = np.linspace(0, n, parts + 1).round().astype(int)
+    return [np.arange(bounds[k], bounds[k + 1]) for k in range(parts)]
+
+
+# --------------------------------------------------------------------------------------------
+# The laws of one block of points, wherever they live
+# --------------------------------------------------------------------------------------------
+class _Block:
+    """The laws of the points ``indices`` (built from the factory or from pickled states)."""
+
+    def __init__(self, indices, factory=None, states=None):
+        self.indices = np.asarray(indices, int)
+        if states is not None:
+            if len(states) != len(self.indices):
+                raise InputError(f"{len(states)} saved point states for {len(self.indices)} points")
+            self.laws = [pickle.loads(s) for s in states]
+        else:
+            self.laws = [factory(int(i)) for i in self.indices]
+        for i, law in zip(self.indices, self.laws):
+            for name in ("trial", "commit", "fields"):
+                if not callable(getattr(law, name, None)):
+                    raise InputError(f"the law of point {i} ({type(law).__name__}) has no {name}() method")
+
+    def stress(self, _=None):
+        return np.array([np.asarray(law.stress, float).reshape(3) for law in self.laws]).reshape(-1, 3)
+
+    def trial(self, dstrain):
+        """``("ok", stress, tangent)`` or ``("error", point, message, residual)`` (first failure)."""
+        m = len(self.laws)
+        stress = np.empty((m, 3))
+        tangent = np.empty((m, 3, 3))
+        for k, law in enumerate(self.laws):
+            try:
+                s, c = law.trial(dstrain[k])
+            except ConvergenceError as exc:
+                return ("error", int(self.indices[k]), str(exc), float(exc.residual))
+            stress[k] = s
+            tangent[k] = c
+        return ("ok", stress, tangent)
+
+    def commit(self, _=None):
+        for law in self.laws:
+            law.commit()
+
+    def fields(self, _=None):
+        return [law.fields() for law in self.laws]
+
+    def states(self, _=None):
+        return [pickle.dumps(law, protocol=pickle.HIGHEST_PROTOCOL) for law in self.laws]
+
+    def save_cells(self, requests):
+        """Save ``law.cell`` of the requested points this block owns; returns the points saved."""
+        saved = []
+        own = {int(i): k for k, i in enumerate(self.indices)}
+        for point, path in requests.items():
+            k = own.get(int(point))
+            if k is None:
+                continue
+            cell = getattr(self.laws[k], "cell", None)
+            if cell is not None and hasattr(cell, "save"):
+                cell.save(path)
+                saved.append(int(point))
+        return saved
+
+
+def _merge_fields(per_point, n):
+    names = sorted({k for d in per_point for k in d})
+    out = {name: np.full(n, math.nan) for name in names}
+    for i, d in enumerate(per_point):
+        for k, v in d.items():
+            out[k][i] = float(v)
+    return out
+
+
+def _raise_first_error(results):
+    errors = [r for r in results if r[0] == "error"]
+    if errors:
+        _, point, message, residual = min(errors, key=lambda r: r[1])
+        raise ConvergenceError(f"point {point}: {message}", residual=residual, state={"point": point})
+
+
+class PointSet:
+    """Base class: the interface shared by the serial, process and MPI point sets."""
+
+    n: int
+    #: committed stress (n, 3)
+    stress: np.ndarray
+    #: True where the macro model runs (always, except on MPI ranks other than 0)
+    is_root = True
+
+    def trial(self, dstrain):
+        raise NotImplementedError
+
+    def commit(self):
+        raise NotImplementedError
+
+    def fields(self):
+        raise NotImplementedError
+
+    def states(self):
+        raise NotImplementedError
+
+    def save_cells(self, requests):
+        raise NotImplementedError
+
+    def close(self):
+        pass
+
+    def _check(self, dstrain):
+        d = np.asarray(dstrain, float)
+        if d.shape != (self.n, 3):
+            raise ValueError(f"dstrain must have shape ({self.n}, 3), got {d.shape}")
+        return d
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class SerialPoints(PointSet):
+    """All laws in this process."""
+
+    def __init__(self, factory, n, states=None):
+        self.n = int(n)
+        self.block = _Block(np.arange(self.n), factory, states)
+        self.stress = self.block.stress()
+        self._last = None
+
+    def trial(self, dstrain):
+        result = self.block.trial(self._check(dstrain))
+        _raise_first_error([result])
+        self._last = result[1]
+        return result[1].copy(), result[2]
+
+    def commit(self):
+        if self._last is None:
+            raise RuntimeError("commit() called before a successful trial()")
+        self.block.commit()
+        self.stress, self._last = self._last, None
+
+    def fields(self):
+        return _merge_fields(self.block.fields(), self.n)
+
+    def states(self):
+        return self.block.states()
+
+    def save_cells(self, requests):
+        return self.block.save_cells(requests)
+
+
+# --------------------------------------------------------------------------------------------
+# Worker processes
+# --------------------------------------------------------------------------------------------
+def _pack_exception(exc):
+    try:
+        data = pickle.dumps(exc)
+        pickle.loads(data)
+    except Exception:
+        data = None
+    return ("exception", data, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def _unpack_exception(reply, where):
+    _, data, text, tb = reply
+    if data is not None:
+        exc = pickle.loads(data)
+        if isinstance(exc, Fe2Error):
+            return exc
+    return WorkerError(f"{where} raised {text}\n{tb}")
+
+
+def _worker_main(conn, factory, indices, states):
+    """Loop of a worker process: build the block, then serve commands until 'close'."""
+    try:
+        block = _Block(indices, factory, states)
+        conn.send(("ready", block.stress()))
+    except BaseException as exc:  # report, do not hang the parent
+        conn.send(_pack_exception(exc))
+        conn.close()
+        return
+    while True:
+        try:
+            cmd, arg = conn.recv()
+        except EOFError:
+            break
+        if cmd == "close":
+            break
+        try:
+            conn.send(("ok", getattr(block, cmd)(arg)))
+        except BaseException as exc:
+            conn.send(_pack_exception(exc))
+    conn.close()
+
+
+class ProcessPoints(PointSet):
+    """Laws distributed over ``workers`` processes, each owning a contiguous block of points.
+
+    Parameters
+    ----------
+    factory : callable
+        Picklable ``factory(point_index) -> PointLaw``, called inside the workers.
+    n : int
+        Number of points.
+    workers : int
+        Number of worker processes.
+    states : list of bytes, optional
+        Pickled laws (from :meth:`states`) to restore instead of calling the factory.
+    start_method : str
+        ``multiprocessing`` start method (``"fork"``, ``"forkserver"`` or ``"spawn"``). With
+        ``spawn`` and ``forkserver`` the factory's class must be importable.
+    """
+
+    def __init__(self, factory, n, workers=2, states=None, start_method="fork"):
+        self.n = int(n)
+        if int(workers) < 1:
+            raise InputError(f"workers must be >= 1, got {workers!r}")
+        ctx = multiprocessing.get_context(start_method)
+        self.blocks = partition(self.n, workers)
+        self._conns, self._procs = [], []
+        try:
+            for b in self.blocks:
+                parent, child = ctx.Pipe()
+                sub = None if states is None else [states[i] for i in b]
+                p = ctx.Process(target=_worker_main, args=(child, factory, b, sub), daemon=True)
+                p.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(p)
+            replies = [self._recv(k) for k in range(len(self.blocks))]
+        except BaseException:
+            self.close()
+            raise
+        self.stress = np.concatenate([r[1] for r in replies]).reshape(-1, 3)
+        self._last = None
+
+    def _recv(self, k):
+        try:
+            reply = self._conns[k].recv()
+        except (EOFError, OSError):
+            self._procs[k].join(1.0)
+            raise WorkerError(
+                f"worker {k} (points {self.blocks[k][0]}..{self.blocks[k][-1]}) died "
+                f"(exit code {self._procs[k].exitcode})"
+            ) from None
+        if reply[0] == "exception":
+            raise _unpack_exception(reply, f"worker {k}")
+        return reply
+
+    def _call(self, cmd, args):
+        for conn, arg in zip(self._conns, args):
+            conn.send((cmd, arg))
+        return [self._recv(k)[1] for k in range(len(self._conns))]
+
+    def trial(self, dstrain):
+        d = self._check(dstrain)
+        results = self._call("trial", [d[b] for b in self.blocks])
+        _raise_first_error(results)
+        stress = np.concatenate([r[1] for r in results])
+        tangent = np.concatenate([r[2] for r in results])
+        self._last = stress
+        return stress.copy(), tangent
+
+    def commit(self):
+        if self._last is None:
+            raise RuntimeError("commit() called before a successful trial()")
+        self._call("commit", [None] * len(self.blocks))
+        self.stress, self._last = self._last, None
+
+    def fields(self):
+        parts = self._call("fields", [None] * len(self.blocks))
+        return _merge_fields([d for part in parts for d in part], self.n)
+
+    def states(self):
+        return [s for part in self._call("states", [None] * len(self.blocks)) for s in part]
+
+    def save_cells(self, requests):
+        return sorted(i for part in self._call("save_cells", [requests] * len(self.blocks)) for i in part)
+
+    def close(self):
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except (OSError, BrokenPipeError):
+                pass
+        for p in self._procs:
+            p.join(5.0)
+            if p.is_alive():
+                p.terminate()
+                p.join(1.0)
+        for conn in self._conns:
+            conn.close()
+        self._conns, self._procs = [], []
+
+
+# --------------------------------------------------------------------------------------------
+# MPI
+# --------------------------------------------------------------------------------------------
+class MPIPoints(PointSet):
+    """Laws distributed over the ranks of an MPI communicator (``mpirun -n K``).
+
+    Collective: every rank constructs it. Rank 0 runs the macro model and calls the methods;
+    every other rank must call :meth:`serve` right after construction, which answers rank 0
+    until it calls :meth:`close`. Rank 0 owns points too. The factory and the states are taken
+    from rank 0 (other ranks may pass ``None``).
+    """
+
+    def __init__(self, factory, n, states=None, comm=None):
+        if comm is None:
+            from mpi4py import MPI
+
+            comm = MPI.COMM_WORLD
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.is_root = self.rank == 0
+        factory, n, have_states = comm.bcast(
+            (factory, int(n), states is not None) if self.is_root else None, root=0
+        )
+        self.n = n
+        self.blocks = partition(n, comm.Get_size())
+        while len(self.blocks) < comm.Get_size():  # more ranks than points: idle ranks
+            self.blocks.append(np.arange(0))
+        mine = None
+        if have_states:
+            mine = comm.scatter([[states[i] for i in b] for b in self.blocks] if self.is_root else None, root=0)
+        try:
+            self.block = _Block(self.blocks[self.rank], factory, mine)
+            status = ("ready", self.block.stress())
+        except BaseException as exc:
+            status = _pack_exception(exc)
+        statuses = comm.allgather(status)
+        for k, st in enumerate(statuses):
+            if st[0] == "exception":
+                raise _unpack_exception(st, f"MPI rank {k}")
+        self.stress = np.concatenate([st[1] for st in statuses]).reshape(-1, 3)
+        self._last = None
+        self._closed = False
+
+    def _call(self, cmd, args):
+        """Run ``cmd`` on every rank (rank 0 only); ``args`` one per rank."""
+        self.comm.bcast(cmd, root=0)
+        arg = self.comm.scatter(args, root=0)
+        return self.comm.gather(self._run(cmd, arg), root=0)
+
+    def _run(self, cmd, arg):
+        try:
+            return ("ok", getattr(self.block, cmd)(arg))
+        except BaseException as exc:
+            return _pack_exception(exc)
+
+    def serve(self):
+        """On ranks other than 0: answer rank 0's commands until it closes the set."""
+        if self.is_root:
+            raise RuntimeError("serve() is for MPI ranks other than 0")
+        while True:
+            cmd = self.comm.bcast(None, root=0)
+            if cmd == "close":
+                break
+            arg = self.comm.scatter(None, root=0)
+            self.comm.gather(self._run(cmd, arg), root=0)
+
+    def _results(self, replies):
+        out = []
+        for k, r in enumerate(replies):
+            if r[0] == "exception":
+                raise _unpack_exception(r, f"MPI rank {k}")
+            out.append(r[1])
+        return out
+
+    def trial(self, dstrain):
+        d = self._check(dstrain)
+        results = self._results(self._call("trial", [d[b] for b in self.blocks]))
+        _raise_first_error(results)
+        stress = np.concatenate([r[1] for r in results]).reshape(-1, 3)
+        tangent = np.concatenate([r[2] for r in results]).reshape(-1, 3, 3)
+        self._last = stress
+        return stress.copy(), tangent
+
+    def commit(self):
+        if self._last is None:
+            raise RuntimeError("commit() called before a successful trial()")
+        self._results(self._call("commit", [None] * len(self.blocks)))
+        self.stress, self._last = self._last, None
+
+    def fields(self):
+        parts = self._results(self._call("fields", [None] * len(self.blocks)))
+        return _merge_fields([d for part in parts for d in part], self.n)
+
+    def states(self):
+        return [s for part in self._results(self._call("states", [None] * len(self.blocks))) for s in part]
+
+    def save_cells(self, requests):
+        parts = self._results(self._call("save_cells", [requests] * len(self.blocks)))
+        return sorted(i for part in parts for i in part)
+
+    def close(self):
+        if self.is_root and not self._closed:
+            self.comm.bcast("close", root=0)
+        self._closed = True
+
+
+def make_points(factory, n, mode="serial", workers=1, states=None, comm=None, start_method="fork"):
+    """A point set by name: ``"serial"``, ``"processes"`` (``workers`` processes) or ``"mpi"``."""
+    if mode == "serial":
+        return SerialPoints(factory, n, states)
+    if mode == "processes":
+        return ProcessPoints(factory, n, workers, states, start_method=start_method)
+    if mode == "mpi":
+        return MPIPoints(factory, n, states, comm)
+    raise InputError(f"unknown point-set mode {mode!r}; use 'serial', 'processes' or 'mpi'")
