@@ -60,3 +60,4 @@ def packed30():
 def pytest_configure(config):
     # YADE 2023.02a's own Python sources have invalid escape sequences in docstrings
     config.addinivalue_line("filterwarnings", "ignore:invalid escape sequence:DeprecationWarning")
+    config.addinivalue_line("filterwarnings", "ignore:the imp module is deprecated:DeprecationWarning")

@@ -29,7 +29,7 @@ from . import structure
 from .cell import Cell, Contacts, Material
 from .errors import ConvergenceError, InputError
 
-__all__ = ["pack_cell", "validate_pack_inputs", "initial_cell", "wrap_into_cell", "MIN_GRAINS"]
+__all__ = ["pack_cell", "consolidate", "validate_pack_inputs", "initial_cell", "wrap_into_cell", "MIN_GRAINS"]
 
 #: Fewest grains of a packed cell: below it the periodic cell is a few diameters wide and
 #: YADE's periodic collider (cell > 2.2 diameters) fails.
@@ -190,33 +190,12 @@ def pack_cell(n, dmin=0.3e-3, dmax=0.6e-3, seed=1, material=None, p0=0.2e6, *, p
     loose = initial_cell(int(n), dmin, dmax, seed, pack_material, phi0)
     _check_final_size(loose)
     info = yadeio.scene_from_cell(loose, density=density, damping=damping)
-    yw, yutils, mne = yadeio._yade()
-    O = yw.Omega()
     d_mean = 0.5 * (dmin + dmax)
     rate_max = inertial_number / (d_mean * math.sqrt(density / p0))
-    gain = GAIN * rate_max
-    t = material.thickness
-    target = np.array([-p0, -p0, 0.0])
-    steps = 0
-    unbalanced = math.inf
-    while True:
-        s = yadeio.stress_from_scene(t)
-        err = (s - target) / p0
-        if np.all(np.abs(err) < stress_tol):
-            unbalanced = float(yutils.unbalancedForce())
-            if unbalanced < max_unbalanced:
-                break
-        if steps >= max_steps:
-            raise ConvergenceError(
-                f"the packing did not reach equilibrium at p0 = {p0:g} Pa in {steps} DEM steps "
-                f"(stress error {np.abs(err).max():.3g}, unbalanced force {unbalanced:.3g}); raise "
-                "max_steps or loosen stress_tol / max_unbalanced",
-                residual=float(unbalanced),
-            )
-        exx, eyy, exy = (float(x) for x in np.clip(-gain * err, -rate_max, rate_max))
-        O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, eyy, 0, 0, 0, 0)
-        yadeio.run_steps(chunk)
-        steps += int(chunk)
+    steps, unbalanced = consolidate([-p0, -p0, 0.0], p0, rate_max, thickness=material.thickness,
+                                    stress_tol=stress_tol, max_unbalanced=max_unbalanced, chunk=chunk,
+                                    max_steps=max_steps)
+    yw, yutils, mne = yadeio._yade()
     yadeio.refresh_forces(at_rest=True)
     unbalanced = float(yutils.unbalancedForce())  # of the returned state
     packed = wrap_into_cell(yadeio.cell_from_scene(material=material))
@@ -242,6 +221,49 @@ def pack_cell(n, dmin=0.3e-3, dmax=0.6e-3, seed=1, material=None, p0=0.2e6, *, p
         "stress": [float(x) for x in s],
     }
     return packed
+
+
+def consolidate(target, p_ref, rate_max, *, thickness, gain=None, stress_tol=1e-3, max_unbalanced=1e-3,
+                chunk=50, max_steps=2_000_000, what="the packing"):
+    """Servo the current YADE scene's cell to the 2D stress ``target`` and equilibrium.
+
+    Every ``chunk`` steps the symmetric velocity gradient is set to
+    ``ε̇_ab = clip(-g (σ_ab - target_ab)/p_ref, ±rate_max)`` (ab = xx, yy, xy; ``g = GAIN rate_max``
+    unless given) until every ``|σ_ab - target_ab|/p_ref < stress_tol`` and YADE's unbalanced force
+    ratio is below ``max_unbalanced``. Returns ``(steps, unbalanced)``; the velocity gradient is
+    left at its last value (zero it before reading a state at rest).
+
+    Raises
+    ------
+    ConvergenceError
+        After ``max_steps`` steps without reaching the target.
+    """
+    from . import yadeio
+
+    yw, yutils, mne = yadeio._yade()
+    O = yw.Omega()
+    target = np.asarray(target, float)
+    gain = GAIN * rate_max if gain is None else gain
+    steps = 0
+    unbalanced = math.inf
+    while True:
+        s = yadeio.stress_from_scene(thickness)
+        err = (s - target) / p_ref
+        if np.all(np.abs(err) < stress_tol):
+            unbalanced = float(yutils.unbalancedForce())
+            if unbalanced < max_unbalanced:
+                return steps, unbalanced
+        if steps >= max_steps:
+            raise ConvergenceError(
+                f"{what} did not reach equilibrium at the stress {target.tolist()} Pa in {steps} DEM "
+                f"steps (stress error {np.abs(err).max():.3g}, unbalanced force {unbalanced:.3g}); "
+                "raise max_steps or loosen stress_tol / max_unbalanced",
+                residual=float(unbalanced),
+            )
+        exx, eyy, exy = (float(x) for x in np.clip(-gain * err, -rate_max, rate_max))
+        O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, eyy, 0, 0, 0, 0)
+        yadeio.run_steps(chunk)
+        steps += int(chunk)
 
 
 #: Servo gain over the largest strain rate: ``g = GAIN ε̇_max`` (the rate saturates while the

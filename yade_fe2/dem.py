@@ -1,0 +1,280 @@
+"""Reference element tests of a cell with YADE's dynamic DEM (Cundall–Strack), to compare with GEM.
+
+:func:`biaxial` runs a drained biaxial test of a periodic cell: ``ε_yy`` driven compressive at a
+constant (engineering) rate, ``σ_xx`` held at the lateral stress and ``σ_xy = 0`` by a servo on
+the symmetric velocity gradient of the cell (no cell rotation), ``ε_zz = 0``. The contact law is
+the cell's (linear springs of constant kn, kt; Coulomb friction; see :mod:`yade_fe2.yadeio`),
+with Cundall's local ("state") damping of the grain motion.
+
+The rate is set by the inertial number ``I = ε̇ d_mean sqrt(ρ/σ3)`` (default ``1e-4``, in the
+rate-independent range of a 200-grain cell up to the first peak, see ``docs/method.md`` §5).
+
+The lateral servo is a PI controller, updated every ``servo_interval`` steps on the 2D stress
+``σ`` (per area × thickness), for ab = xx and xy::
+
+    ε̇_ab ← ε̇_ab - (2/(a τ)) Δe_ab - (1/(a τ²)) e_ab Δt,      e_ab = (σ_ab - σ*_ab) / σ3
+
+with ``a`` the affine (Voigt) stiffness of that component over σ3, recomputed at every record
+from the current contacts (an upper bound of the true stiffness, so the loop is never faster
+than designed), and the loop time constant ``τ`` (default :data:`SERVO_TAU` servo intervals).
+With the affine stiffness the closed loop has a double pole at ``-1/τ``; the integral term
+removes the drift of σ_xx that ε̇_yy causes. The axial rate ramps up linearly over
+``RAMP × τ`` so that the servo follows from the first step: the lateral stress stays within a
+few 1e-4 of its target before the peak, which the initial Poisson's ratio needs.
+YADE's cell integration applies the velocity gradient affinely to the grains
+(``Cell.homoDeform``), so the stress answers the servo at once.
+
+Curves have the columns of :data:`yade_fe2.curves.COLUMNS`; strains are relative to the start
+of the test, from the cell deformation ``F`` (``exx = F_xx - 1``, ``eyy = F_yy - 1``,
+``gxy = F_xy + F_yx``, ``ev = 1 - det F``); stresses are Love–Weber sums of the contact forces
+(:func:`yade_fe2.structure.love_stress`); ``iterations`` are DEM steps since the previous row,
+``residual`` YADE's unbalanced force ratio.
+
+.. warning:: :func:`biaxial` resets YADE's process-wide ``Omega``.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from . import curves, structure
+from .errors import InputError
+
+__all__ = ["biaxial", "record_strains", "affine_stiffness", "rate_from_inertial_number"]
+
+
+#: Default servo time constant, in servo intervals.
+SERVO_TAU = 4.0
+#: The axial rate ramps up linearly over this many servo time constants.
+RAMP = 10.0
+
+
+def rate_from_inertial_number(cell, inertial_number, pressure, density):
+    """The strain rate [1/s] of inertial number ``I = ε̇ d_mean sqrt(ρ/p)``."""
+    d = 2.0 * float(np.mean(cell.radii))
+    return inertial_number / (d * math.sqrt(density / pressure))
+
+
+def affine_stiffness(cell):
+    """Affine (Voigt) stiffness of the cell's contacts, ``(C_xxxx, C_yyyy, C_xyxy)`` [Pa].
+
+    Contact relative displacement ``Δu = ε l`` for a uniform strain ``ε`` (tensor), force
+    ``kn (n·Δu) n + kt (t·Δu) t``, stress ``(1/V) Σ Δf ⊗ l``; sliding is ignored, so this bounds
+    the true incremental stiffness from above. ``C_xyxy = Δσ_xy/Δε_xy`` for the tensor shear ε_xy.
+    """
+    lb = structure.load_bearing(cell)
+    if not lb.any():
+        return np.zeros(3)
+    l = cell.branch_vectors()[lb]
+    n = l / np.linalg.norm(l, axis=1)[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    m = cell.material
+    out = []
+    for eps, (i, j) in ((np.array([[1.0, 0], [0, 0]]), (0, 0)), (np.array([[0, 0], [0, 1.0]]), (1, 1)),
+                        (np.array([[0, 1.0], [1.0, 0]]), (0, 1))):
+        du = l @ eps.T
+        df = (m.kn * np.einsum("ij,ij->i", n, du))[:, None] * n + (m.kt * np.einsum("ij,ij->i", t, du))[:, None] * t
+        ds = df.T @ l / cell.volume
+        out.append(0.5 * (ds[i, j] + ds[j, i]))
+    return np.array(out)
+
+
+def record_strains(axial_strain, n_records, fit_strain=2.5e-4):
+    """Axial strains (positive, compressive) at which :func:`biaxial` writes rows.
+
+    ``n_records`` values from 0 to ``axial_strain``: a quarter (and at least enough for 5 rows
+    beyond the origin within ``fit_strain``, the window of the initial modulus fit) evenly spaced
+    up to ``e1 = min(axial_strain/20, 4 fit_strain)``, the rest geometrically spaced from ``e1`` on.
+    """
+    e1 = min(axial_strain / 20.0, 4.0 * fit_strain)
+    n1 = min(max(n_records // 4, math.ceil(5.5 * e1 / fit_strain)), n_records - 2)
+    first = np.linspace(0.0, e1, n1 + 1)
+    rest = np.geomspace(e1, axial_strain, n_records - n1)[1:]
+    return np.concatenate([first, rest])
+
+
+def _validate(cell, axial_strain, lateral_stress, strain_rate, inertial_number, damping, n_records,
+              servo_interval, density):
+    if cell.n_grains == 0 or len(cell.contacts) == 0:
+        raise InputError("the cell has no contacts: pack it first (yade-fe2 pack)")
+    if not (isinstance(axial_strain, (int, float)) and 0 < axial_strain <= 0.5):
+        raise InputError(f"axial_strain must be in (0, 0.5], got {axial_strain!r}")
+    if lateral_stress is not None and not (math.isfinite(lateral_stress) and lateral_stress > 0):
+        raise InputError(
+            f"lateral_stress must be a positive number [Pa] (a compression, σ_xx = -lateral_stress), "
+            f"got {lateral_stress!r}"
+        )
+    if strain_rate is not None and not (math.isfinite(strain_rate) and strain_rate > 0):
+        raise InputError(f"strain_rate must be a positive number [1/s], got {strain_rate!r}")
+    if not (math.isfinite(inertial_number) and 0 < inertial_number <= 0.1):
+        raise InputError(f"inertial_number must be in (0, 0.1] (quasi-static), got {inertial_number!r}")
+    if not (0.0 <= damping < 1.0):
+        raise InputError(f"damping must be in [0, 1), got {damping!r}")
+    if not (isinstance(n_records, (int, np.integer)) and n_records >= 10):
+        raise InputError(f"n_records must be an integer >= 10, got {n_records!r}")
+    if not (isinstance(servo_interval, (int, np.integer)) and servo_interval >= 1):
+        raise InputError(f"servo_interval must be a positive integer, got {servo_interval!r}")
+    if not (math.isfinite(density) and density > 0):
+        raise InputError(f"density must be a positive number [kg/m³], got {density!r}")
+
+
+def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, inertial_number=1e-4,
+            damping=0.2, n_records=100, out=None, density=2650.0, dt=None, servo_interval=10,
+            servo_tau=None, consolidation_tol=2e-3, max_unbalanced=1e-2, fit_strain=2.5e-4,
+            progress=None):
+    """Drained biaxial test of ``cell`` with YADE's dynamic DEM.
+
+    Parameters
+    ----------
+    cell : Cell
+        A cell in equilibrium (e.g. from :func:`yade_fe2.packing.pack_cell`); not modified.
+    axial_strain : float
+        Final compressive axial strain ``-ε_yy`` (e.g. 0.1).
+    lateral_stress : float, optional
+        Confining stress σ3 [Pa], compression positive: σ_xx is held at ``-lateral_stress``.
+        Default: the cell's current ``-σ_xx``. If the cell is not at the isotropic stress σ3 it is
+        first consolidated to it (not part of the curve).
+    strain_rate : float, optional
+        Axial strain rate [1/s]; default from ``inertial_number``.
+    inertial_number : float
+        ``I = ε̇ d_mean sqrt(ρ/σ3)`` giving the default rate.
+    damping : float
+        Cundall's local damping of NewtonIntegrator.
+    n_records : int
+        Rows of the curve (see :func:`record_strains`: dense at small strain).
+    out : str, optional
+        CSV path for the curve (written row by row with :class:`~yade_fe2.curves.CurveWriter`).
+    density, dt :
+        Grain density [kg/m³] and time step [s] (default :func:`yade_fe2.yadeio.critical_timestep`).
+    servo_interval : int
+        DEM steps between servo updates (and the finest resolution of the records).
+    servo_tau : float, optional
+        Time constant of the lateral servo [s] (see the module docstring).
+    consolidation_tol, max_unbalanced : float
+        Tolerances of the initial consolidation (relative stress, unbalanced force).
+    fit_strain : float
+        Strain window of the initial modulus fit (:func:`yade_fe2.curves.biaxial_summary`).
+    progress : callable, optional
+        Called with each row dict.
+
+    Returns
+    -------
+    dict
+        ``curve`` (dict of arrays keyed by :data:`yade_fe2.curves.NAMES`), ``summary`` (the figures
+        of :func:`yade_fe2.curves.biaxial_summary` plus ``wall_time``, ``dem_steps``, ``dt``,
+        ``strain_rate``, ``inertial_number``, ``lateral_stress``, ``max_lateral_error`` (max
+        ``|σxx + σ3|/σ3`` over the rows), ``max_shear_error`` (max ``|σxy|/σ3``), ``n_grains``)
+        and ``path`` (the CSV or None).
+    """
+    from . import packing, yadeio
+
+    if lateral_stress is None:
+        lateral_stress = -float(structure.love_stress(cell)[0]) if len(cell.contacts) else float("nan")
+        if not lateral_stress > 0:
+            raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
+    _validate(cell, axial_strain, lateral_stress, strain_rate, inertial_number, damping, n_records,
+              servo_interval, density)
+    s3 = float(lateral_stress)
+    if strain_rate is None:
+        strain_rate = rate_from_inertial_number(cell, inertial_number, s3, density)
+    else:
+        inertial_number = strain_rate / rate_from_inertial_number(cell, 1.0, s3, density)
+    t0 = time.perf_counter()
+    info = yadeio.scene_from_cell(cell, density=density, damping=damping, dt=dt)
+    dt = info["dt"]
+    yw, yutils, mne = yadeio._yade()
+    O = yw.Omega()
+    thick = cell.material.thickness
+    # consolidation to the isotropic σ3 (immediate if the cell is there and at rest)
+    cons_steps, _ = packing.consolidate(
+        [-s3, -s3, 0.0], s3, 10.0 * strain_rate, thickness=thick, stress_tol=consolidation_tol,
+        max_unbalanced=max_unbalanced, chunk=servo_interval, what="the consolidation before the biaxial test")
+    O.cell.velGrad = mne.Matrix3.Zero
+    snap = yadeio.cell_from_scene(material=cell.material)
+    a = affine_stiffness(snap)[[0, 2]] / s3
+    if servo_tau is None:
+        servo_tau = SERVO_TAU * servo_interval * dt
+    ramp_time = RAMP * servo_tau
+    F0 = np.array([[O.cell.trsf[0, 0], O.cell.trsf[0, 1]], [O.cell.trsf[1, 0], O.cell.trsf[1, 1]]])
+    F0inv = np.linalg.inv(F0)
+    targets = record_strains(axial_strain, n_records, fit_strain)
+    writer = curves.CurveWriter(out) if out else None
+    rows = []
+    target = np.array([-s3, 0.0])  # σxx, σxy
+    rates = np.zeros(2)  # ε̇xx, ε̇xy (tensor)
+    e_prev = None
+    steps = 0
+    last_row_step = 0
+    k = 0
+
+    def deformation():
+        T = O.cell.trsf
+        return np.array([[T[0, 0], T[0, 1]], [T[1, 0], T[1, 1]]]) @ F0inv
+
+    try:
+        while True:
+            F = deformation()
+            eyy = F[1, 1] - 1.0
+            if -eyy >= targets[k] - 1e-12:
+                snap = yadeio.cell_from_scene(material=cell.material)
+                stress = structure.love_stress(snap)
+                strain = np.array([F[0, 0] - 1.0, eyy, F[0, 1] + F[1, 0]])
+                row = {"step": k, "exx": strain[0], "eyy": strain[1], "gxy": strain[2],
+                       "sxx": stress[0], "syy": stress[1], "sxy": stress[2]}
+                row.update(curves.derived(strain, stress, float(np.linalg.det(F))))
+                row.update({
+                    "coordination": structure.coordination(snap),
+                    "sliding_fraction": structure.sliding_fraction(snap),
+                    "void_ratio": structure.void_ratio(snap),
+                    "iterations": steps - last_row_step,
+                    "residual": float(yutils.unbalancedForce()),
+                    "wall_time": time.perf_counter() - t0,
+                })
+                last_row_step = steps
+                rows.append(row)
+                if writer:
+                    writer.write(row)
+                if progress:
+                    progress(row)
+                a = np.maximum(affine_stiffness(snap)[[0, 2]] / s3, 1e-3)
+                k += 1
+                if k == len(targets):
+                    break
+            s = yadeio.stress_from_scene(thick)
+            e = (s[[0, 2]] - target) / s3
+            # steps to the next record (never past it), at most servo_interval
+            dstrain = targets[k] - (-eyy)
+            ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
+            n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
+            h = n * dt
+            if e_prev is not None:
+                rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * h
+            e_prev = e
+            ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
+            lyy = -ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
+            exx, exy = float(rates[0]), float(rates[1])
+            O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, lyy, 0, 0, 0, 0)
+            yadeio.run_steps(n)
+            steps += n
+    finally:
+        if writer:
+            writer.close()
+    curve = {name: np.array([r[name] for r in rows], float) for name in curves.NAMES}
+    summary = curves.biaxial_summary(curve, fit_strain=fit_strain)
+    summary.update({
+        "wall_time": time.perf_counter() - t0,
+        "dem_steps": int(steps),
+        "consolidation_steps": int(cons_steps),
+        "dt": float(dt),
+        "strain_rate": float(strain_rate),
+        "inertial_number": float(inertial_number),
+        "lateral_stress": s3,
+        "max_lateral_error": float(np.max(np.abs(curve["sxx"] + s3)) / s3),
+        "max_shear_error": float(np.max(np.abs(curve["sxy"])) / s3),
+        "servo_tau": float(servo_tau),
+        "n_grains": int(cell.n_grains),
+        "axial_strain": float(axial_strain),
+    })
+    return {"curve": curve, "summary": summary, "path": out}
