@@ -69,6 +69,11 @@ def test_conventions_against_yade(lattice):
     assert len(back.contacts) == 3 * 36
     np.testing.assert_allclose(back.contacts.fn, -mat.kn * overlap, rtol=1e-6)
     np.testing.assert_allclose(back.contacts.ft, 0.0, atol=1e-12)
+    import yade.wrapper as yw
+
+    phys = [i.phys for i in yw.Omega().interactions if i.isReal]
+    assert {p.kn for p in phys} == {mat.kn} and {p.ks for p in phys} == {mat.kt}
+    np.testing.assert_allclose([p.tangensOfFrictionAngle for p in phys], mat.tan_phi, rtol=1e-12)
     ours = structure.love_stress(back)
     np.testing.assert_allclose(yadeio.stress_from_scene(mat.thickness), ours, rtol=1e-9, atol=1e-6)
     assert ours[0] < 0 and ours[0] == pytest.approx(ours[1], rel=1e-9)

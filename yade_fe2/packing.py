@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from . import structure
-from .cell import Cell, Contacts, Material
+from .cell import Cell, Material
 from .errors import ConvergenceError, InputError
 
 __all__ = ["pack_cell", "consolidate", "validate_pack_inputs", "initial_cell", "wrap_into_cell", "MIN_GRAINS"]

@@ -123,7 +123,6 @@ def _tags_meta(cell):
         "strain": [float(x) for x in cell.strain],
         "rotations": [float(x) for x in cell.rotations],
         "provenance": cell.provenance,
-        "density": None,
     }
 
 
