@@ -91,6 +91,11 @@ def run(args):
         handler = logging.FileHandler(os.path.join(args.out, "newton.log"))
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         logger.addHandler(handler)
+        console = logging.StreamHandler(sys.stderr)  # cutbacks and warnings also on the console
+        console.setLevel(logging.WARNING)
+        console.setFormatter(logging.Formatter("yade-fe2: %(levelname)s: %(message)s"))
+        logger.addHandler(console)
+        level = logger.level
         logger.setLevel(logging.INFO)
     progress, close = _progress_bar(args.steps, root and not args.quiet)
     try:
@@ -106,6 +111,8 @@ def run(args):
     finally:
         close()
         if handler is not None:
+            logger.setLevel(level)
+            logger.removeHandler(console)
             logger.removeHandler(handler)
             handler.close()
     if summary is None:  # MPI rank other than 0: rank 0 reports

@@ -18,6 +18,7 @@ and ``void_ratio`` (NaN if the laws do not report them), Newton ``iterations``, 
 from __future__ import annotations
 
 import copy
+import glob
 import logging
 import math
 import os
@@ -342,6 +343,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         is_root = comm.Get_rank() == 0
     if is_root:
         os.makedirs(out, exist_ok=True)
+        for stale in glob.glob(os.path.join(out, "*.tmp[0-9]*")) + glob.glob(os.path.join(out, "vtk", "*.tmp[0-9]*")):
+            os.remove(stale)  # left by a killed run (files are written to a temporary and renamed)
         if os.path.exists(checkpoint) and not (resume or overwrite):
             raise InputError(f"{out!r} already holds a run (checkpoint.pkl); pass --resume to continue "
                              "it, --overwrite to start again, or choose another output folder")

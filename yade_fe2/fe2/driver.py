@@ -83,7 +83,6 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
         obs = observers(points) if callable(observers) else list(observers)
         solver = Solver(model, points, steps, tol=tol, max_iter=max_iter, max_cutbacks=max_cutbacks,
                         observers=obs, checkpoint=checkpoint, config=config, progress=progress)
-        solver.resumed = saved is not None
         solver.run(resume_from=saved)
         return solver
     finally:

@@ -103,7 +103,7 @@ class Model:
         self.n_qp = self.basis.X.shape[1]
         self.n_points = self.n_elements * self.n_qp
         self.n_dofs = self.basis.N
-        xy = self.basis.global_coordinates().value  # (2, ne, nq)
+        xy = np.asarray(self.basis.global_coordinates())  # (2, ne, nq)
         self.point_coords = xy.reshape(2, -1).T.copy()
         #: volume (area × thickness) represented by each Gauss point [m³]
         self.point_volumes = (self.basis.dx * self.thickness).reshape(-1).copy()
@@ -176,8 +176,8 @@ class Model:
         if (traction is None) == (pressure is None):
             raise InputError("give exactly one of traction=(tx, ty) or pressure=p")
         fb = FacetBasis(self.mesh, self._elem, facets=self.facets(where), intorder=self.intorder + 2)
-        x = fb.global_coordinates().value
-        n = fb.normals.value
+        x = np.asarray(fb.global_coordinates())
+        n = np.asarray(fb.normals)
         if pressure is not None:
             p = pressure(x) if callable(pressure) else float(pressure)
             if not np.all(np.isfinite(p)):
@@ -295,7 +295,8 @@ class Solver:
         Maximum number of halvings of a step.
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
-        ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`).
+        ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
+        stored in the checkpoint and handed back to ``start`` on resume.
     checkpoint : str, optional
         Path of the checkpoint written after every converged (sub-)step.
     config : dict, optional
@@ -492,6 +493,7 @@ class Solver:
         substeps, cutbacks, wall_time), step 0 being the initial state.
         """
         self._t0 = time.perf_counter()
+        self.resumed = resume_from is not None
         if resume_from is None:
             self._initial_state()
             for o in self.observers:

@@ -2,8 +2,8 @@
 snapshots of GEM cells.
 
 Each writer is an *observer* of :class:`~yade_fe2.fe2.model.Solver`: ``start(solver, state)``
-(``state`` is what its ``state()`` returned at the checkpoint being resumed, or None for a fresh
-run), ``record(solver, rec)`` after every converged load step (step 0: the initial state),
+(``state`` is what its ``state()`` returned at the checkpoint being resumed, or None;
+``solver.resumed`` tells a resumed run from a fresh one), ``record(solver, rec)`` after every converged load step (step 0: the initial state),
 ``finish(solver)``, and a ``name``. Every file is written through a temporary file and
 :func:`os.replace`, so a run killed at any moment leaves readable files; on resume each writer
 drops what it wrote after the checkpoint.
@@ -14,6 +14,7 @@ maximum shear strain ``gamma_max = sqrt((exx - eyy)² + gxy²)`` and the laws' `
 """
 from __future__ import annotations
 
+import base64
 import json
 import os
 import shutil
@@ -23,7 +24,7 @@ import numpy as np
 from .checkpoint import atomic_write
 
 __all__ = ["VtkSeries", "Hdf5Results", "Plots", "CellSnapshots", "gamma_max", "element_means",
-           "write_vtu", "write_pvd", "RESULTS_FORMAT"]
+           "write_vtu", "read_vtu", "write_pvd", "RESULTS_FORMAT"]
 
 RESULTS_FORMAT = "yade-fe2-fe2-results"
 
@@ -53,16 +54,21 @@ def point_quantities(rec):
 
 
 # ------------------------------------------------------------------------------ VTK
-def _vtk_array(name, values):
-    a = np.asarray(values, float)
+def _b64(arr):
+    """VTK XML inline binary: base64 of a UInt64 byte count followed by the raw data."""
+    raw = np.ascontiguousarray(arr).tobytes()
+    return base64.b64encode(np.uint64(len(raw)).tobytes() + raw).decode()
+
+
+def _vtk_array(name, values, vtype="Float64", dtype="<f8"):
+    a = np.asarray(values).astype(dtype)
     ncomp = 1 if a.ndim == 1 else a.shape[1]
-    text = " ".join(repr(float(x)) for x in a.reshape(-1))
-    return (f'<DataArray type="Float64" Name="{name}" NumberOfComponents="{ncomp}" format="ascii">'
-            f"{text}</DataArray>")
+    return (f'<DataArray type="{vtype}" Name="{name}" NumberOfComponents="{ncomp}" format="binary">'
+            f"{_b64(a)}</DataArray>")
 
 
 def write_vtu(path, points, connectivity, offsets, types, point_data=None, cell_data=None):
-    """Write an ASCII VTK unstructured grid (.vtu) atomically.
+    """Write a VTK XML unstructured grid (.vtu, inline binary data) atomically.
 
     ``points`` (N, 3); ``connectivity``, ``offsets`` and ``types`` as in the VTK XML format;
     ``point_data`` / ``cell_data``: ``{name: (N,) or (N, k)}``.
@@ -70,17 +76,14 @@ def write_vtu(path, points, connectivity, offsets, types, point_data=None, cell_
     pts = np.asarray(points, float)
     parts = [
         '<?xml version="1.0"?>',
-        '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">',
+        '<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
         "<UnstructuredGrid>",
         f'<Piece NumberOfPoints="{len(pts)}" NumberOfCells="{len(types)}">',
         "<Points>", _vtk_array("Points", pts), "</Points>",
         "<Cells>",
-        '<DataArray type="Int64" Name="connectivity" format="ascii">'
-        + " ".join(map(str, np.asarray(connectivity, int))) + "</DataArray>",
-        '<DataArray type="Int64" Name="offsets" format="ascii">'
-        + " ".join(map(str, np.asarray(offsets, int))) + "</DataArray>",
-        '<DataArray type="UInt8" Name="types" format="ascii">'
-        + " ".join(map(str, np.asarray(types, int))) + "</DataArray>",
+        _vtk_array("connectivity", connectivity, "Int64", "<i8"),
+        _vtk_array("offsets", offsets, "Int64", "<i8"),
+        _vtk_array("types", types, "UInt8", "u1"),
         "</Cells>",
     ]
     for tag, data in (("PointData", point_data), ("CellData", cell_data)):
@@ -90,6 +93,22 @@ def write_vtu(path, points, connectivity, offsets, types, point_data=None, cell_
         parts.append(f"</{tag}>")
     parts += ["</Piece>", "</UnstructuredGrid>", "</VTKFile>", ""]
     atomic_write(path, "\n".join(parts).encode())
+
+
+def read_vtu(path):
+    """Read back a file of :func:`write_vtu`: ``{array name: array}`` (``Points``,
+    ``connectivity``, ``offsets``, ``types`` and the point and cell data)."""
+    import xml.etree.ElementTree as ET
+
+    dtypes = {"Float64": "<f8", "Int64": "<i8", "UInt8": "u1"}
+    out = {}
+    for da in ET.parse(path).getroot().iter("DataArray"):
+        raw = base64.b64decode(da.text)
+        n = int(np.frombuffer(raw[:8], "<u8")[0])
+        a = np.frombuffer(raw[8:8 + n], dtypes[da.get("type")])
+        k = int(da.get("NumberOfComponents", "1"))
+        out[da.get("Name")] = a.reshape(-1, k) if k > 1 else a
+    return out
 
 
 def write_pvd(path, entries):
@@ -205,7 +224,7 @@ class Hdf5Results:
 
     def start(self, solver, state):
         m = self.model
-        if state is not None and os.path.exists(self.path):
+        if solver.resumed and os.path.exists(self.path):
             last = solver.step
 
             def drop(f):

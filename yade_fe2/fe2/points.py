@@ -216,8 +216,17 @@ def _unpack_exception(reply, where):
     return WorkerError(f"{where} raised {text}\n{tb}")
 
 
-def _worker_main(conn, factory, indices, states):
-    """Loop of a worker process: build the block, then serve commands until 'close'."""
+def _worker_main(conn, inherited, factory, indices, states):
+    """Loop of a worker process: build the block, then serve commands until 'close'.
+
+    ``inherited`` are the parent's pipe ends a forked child holds copies of; closing them lets
+    the worker see EOF when the parent dies. The worker also exits if it is orphaned.
+    """
+    import os
+
+    for c in inherited:
+        c.close()
+    parent_pid = os.getppid()
     try:
         block = _Block(indices, factory, states)
         conn.send(("ready", block.stress()))
@@ -227,8 +236,12 @@ def _worker_main(conn, factory, indices, states):
         return
     while True:
         try:
+            while not conn.poll(1.0):
+                if os.getppid() != parent_pid:  # the parent died (killed): stop
+                    conn.close()
+                    return
             cmd, arg = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             break
         if cmd == "close":
             break
@@ -268,7 +281,8 @@ class ProcessPoints(PointSet):
             for b in self.blocks:
                 parent, child = ctx.Pipe()
                 sub = None if states is None else [states[i] for i in b]
-                p = ctx.Process(target=_worker_main, args=(child, factory, b, sub), daemon=True)
+                inherited = self._conns + [parent] if start_method == "fork" else []
+                p = ctx.Process(target=_worker_main, args=(child, inherited, factory, b, sub), daemon=True)
                 p.start()
                 child.close()
                 self._conns.append(parent)

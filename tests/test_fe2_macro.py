@@ -1,0 +1,194 @@
+"""FE² macro layer: agreement with plain scikit-fem, patch test, Newton rate, cutback, bad input."""
+import math
+import os
+
+import numpy as np
+import pytest
+import skfem
+from skfem.models.elasticity import lame_parameters, linear_elasticity
+
+from yade_fe2 import cli
+from yade_fe2.cell import Cell
+from yade_fe2.errors import ConvergenceError, InputError
+from yade_fe2.fe2 import (BiaxialCase, ElasticFactory, HyperbolicElastic, HyperbolicFactory, Model,
+                          biaxial_model, drained_biaxial, isotropic_stress, parse_mesh, run_biaxial,
+                          run_problem)
+from yade_fe2.fe2.points import SerialPoints
+
+E, NU, S3 = 5.0e7, 0.3, 2.0e5
+
+
+def plain_elastic_biaxial(case):
+    """The same rough-platen compression as a plain scikit-fem linear elasticity solve."""
+    W, H = case.width, case.height
+    mesh = skfem.MeshQuad.init_tensor(np.linspace(0, W, case.mesh[0] + 1), np.linspace(0, H, case.mesh[1] + 1))
+    elem = {"q4": skfem.ElementQuad1(), "q8": skfem.ElementQuadS2(), "q9": skfem.ElementQuad2()}[case.element]
+    basis = skfem.Basis(mesh, skfem.ElementVector(elem), intorder=2 if case.element == "q4" else 4)
+    K = linear_elasticity(*lame_parameters(E, NU)).assemble(basis)
+    top = basis.get_dofs(lambda x: np.isclose(x[1], H))
+    bottom = basis.get_dofs(lambda x: np.isclose(x[1], 0.0))
+    D = np.concatenate([top.all(), bottom.all()])
+    x = np.zeros(basis.N)
+    x[top.all("u^2")] = -case.axial_strain * H
+    return skfem.solve(*skfem.condense(K, np.zeros(basis.N), x=x, D=D)), K, top.all("u^2")
+
+
+@pytest.mark.parametrize("element", ["q4", "q8", "q9"])
+def test_linear_elastic_matches_plain_scikit_fem(element):
+    case = BiaxialCase(sigma3=S3, axial_strain=0.01, steps=1, mesh="3x5", element=element)
+    model, top = biaxial_model(case)
+    solver = run_problem(model, ElasticFactory(S3, E, NU), 1)
+    u_ref, K, top_ref = plain_elastic_biaxial(case)
+    assert np.array_equal(top, top_ref)
+    scale = np.abs(u_ref).max()
+    assert np.abs(solver.u - u_ref).max() <= 1e-12 * scale
+    # top reaction: initial σ3·L plus the elastic increment
+    P = (solver.fint - model.external_force(1.0))[top].sum()
+    P_ref = -S3 * case.width + (K @ u_ref)[top_ref].sum()
+    assert P == pytest.approx(P_ref, rel=1e-11)
+    assert solver.records[-1]["iterations"] == 1  # the linear predictor is exact
+
+
+def test_proportional_traction_matches_plain_scikit_fem():
+    mesh = skfem.MeshQuad.init_tensor(np.linspace(0, 1, 4), np.linspace(0, 2, 6))
+    model = Model(mesh, "q8")
+    model.fix(lambda x: np.isclose(x[1], 0.0))
+    model.add_traction(lambda x: np.isclose(x[1], 2.0), traction=(1e4, -2e4), proportional=True)
+    solver = run_problem(model, lambda p: HyperbolicElastic(1e8, 5e7, 1e20), 2)  # tau_max → ∞: linear
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementQuadS2()), intorder=4)
+    lam, mu = 1e8 - 5e7, 5e7
+    K = linear_elasticity(lam, mu).assemble(basis)
+    D = basis.get_dofs(lambda x: np.isclose(x[1], 0.0)).all()
+    u = skfem.solve(*skfem.condense(K, model.external_force(1.0), D=D))
+    assert np.abs(solver.u - u).max() <= 1e-9 * np.abs(u).max()
+
+
+def test_homogeneous_patch_equals_single_point_drained_biaxial(tmp_path):
+    steps, strain = 8, 0.02
+    factory = HyperbolicFactory(S3)
+    summary = run_biaxial(str(tmp_path), law="toy", factory=factory, sigma3=S3, axial_strain=strain,
+                          steps=steps, mesh="2x4", element="q8", smooth=True, tol=1e-11,
+                          vtk=False, plots=False, save_cells="none")
+    point = drained_biaxial(factory(0), strain, steps)
+    import h5py
+
+    from yade_fe2.curves import read_curve
+
+    curve = read_curve(os.path.join(tmp_path, "curve.csv"))
+    with h5py.File(os.path.join(tmp_path, "results.h5")) as f:
+        stress = f["steps"][f"{steps:06d}"]["stress"][()]
+    ref = np.array([point["sxx"][-1], point["syy"][-1], point["sxy"][-1]])
+    assert np.abs(stress - ref).max() <= 1e-8 * S3            # the same stress at every point
+    assert np.allclose(curve["syy"], point["syy"], rtol=1e-9, atol=0)
+    assert np.allclose(curve["ev"], point["ev"], rtol=1e-7, atol=1e-12)
+    assert np.allclose(curve["exx"], point["exx"], rtol=1e-7, atol=1e-12)
+    assert summary["peak_deviator"] == pytest.approx(point["sxx"][-1] - point["syy"][-1], rel=1e-9)
+
+
+def test_newton_converges_quadratically():
+    case = BiaxialCase(sigma3=S3, axial_strain=0.01, steps=1, mesh="2x4", element="q4")
+    model, _ = biaxial_model(case)
+    res = run_problem(model, HyperbolicFactory(S3), 1, tol=1e-14, max_iter=30).records[-1]["residuals"]
+    print("residuals:", " ".join(f"{r:.2e}" for r in res))
+    asym = [(a, b) for a, b in zip(res, res[1:]) if b > 1e-13]
+    assert len(asym) >= 3
+    for a, b in asym:
+        assert b <= a * a  # quadratic with constant < 1
+    r = [a for a, _ in asym] + [asym[-1][1]]
+    order = math.log(r[-1] / r[-2]) / math.log(r[-2] / r[-3])
+    assert order > 1.8
+
+
+def test_step_cutback_recovers_and_fails_clearly(tmp_path):
+    case = dict(sigma3=S3, axial_strain=0.01, steps=2, mesh="2x4", vtk=False, hdf5=False, plots=False,
+                save_cells="none")
+    ref = run_biaxial(str(tmp_path / "ref"), factory=HyperbolicFactory(S3), **dict(case, steps=8))
+    # the laws refuse increments above 0.004: a step of 0.005 must be cut to quarters
+    out = run_biaxial(str(tmp_path / "cut"), factory=HyperbolicFactory(S3, max_dstrain=0.002),
+                      mode="processes", workers=2, **case)
+    assert out["cutbacks"] >= 1
+    from yade_fe2.curves import read_curve
+
+    a, b = read_curve(str(tmp_path / "cut" / "curve.csv")), read_curve(str(tmp_path / "ref" / "curve.csv"))
+    assert np.allclose(a["syy"], b["syy"][::4], rtol=1e-6)
+    with pytest.raises(ConvergenceError, match="failed even after 2 cutbacks"):
+        run_biaxial(str(tmp_path / "fail"), factory=HyperbolicFactory(S3, max_dstrain=1e-5), max_cutbacks=2, **case)
+
+
+class CellLaw(HyperbolicElastic):
+    """A test law carrying a (dummy) cell, for the micro-output hook."""
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, S3, stress0=isotropic_stress(S3))
+        self.cell = Cell(hsize=np.eye(2) * 1e-3, centres=[[0.0, 0.0]], radii=[float(point + 1) * 1e-5])
+
+
+def test_outputs_and_cell_snapshots(tmp_path):
+    out = str(tmp_path)
+    s = run_biaxial(out, factory=CellLaw, sigma3=S3, axial_strain=0.01, steps=2, mesh="2x4",
+                    element="q8", plot_every=2)
+    for name in ("curve.csv", "mesh.pvd", "points.pvd", "vtk/mesh_0002.vtu", "vtk/points_0002.vtu",
+                 "results.h5", "curve.png", "mesh.png", "gamma_max.png", "checkpoint.pkl"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    centre = s["cells_saved"][0]
+    saved = Cell.load(os.path.join(out, "cells", f"point_{centre:05d}_step_0002.npz"))
+    assert saved.radii[0] == pytest.approx((centre + 1) * 1e-5)
+    import h5py
+
+    from yade_fe2.fe2.output import read_vtu
+
+    vtu = read_vtu(os.path.join(out, "vtk", "mesh_0002.vtu"))
+    with h5py.File(os.path.join(out, "results.h5")) as f:
+        u = f["steps/000002/u"][()]
+        gmax = f["steps/000002/gamma_max"][()]
+    assert np.all(vtu["types"] == 23) and vtu["connectivity"].size == 8 * 8
+    assert np.array_equal(vtu["displacement"][:, :2], u.reshape(-1, 2))
+    assert vtu["gamma_max"].shape == (8,) and vtu["gamma_max"].max() <= gmax.max()
+    assert "void_ratio" in vtu and vtu["stress"].shape == (8, 3)
+    gp = read_vtu(os.path.join(out, "vtk", "points_0002.vtu"))
+    assert np.array_equal(gp["gamma_max"], gmax)
+    assert open(os.path.join(out, "mesh.pvd")).read().count("<DataSet") == 3
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(mesh="4"), "NXxNY"),
+    (dict(mesh="0x8"), "at least one element"),
+    (dict(mesh="ax8"), "NXxNY"),
+    (dict(sigma3=-2e5), "sigma3"),
+    (dict(sigma3=0.0), "sigma3"),
+    (dict(steps=0), "steps must be an integer >= 1"),
+    (dict(steps=2.5), "steps must be an integer >= 1"),
+    (dict(element="q5"), "unknown element 'q5'"),
+    (dict(axial_strain=-0.01), "axial_strain"),
+])
+def test_bad_input_raises_input_error(tmp_path, kwargs, message):
+    with pytest.raises(InputError, match=message):
+        run_biaxial(str(tmp_path), law="toy", **kwargs)
+
+
+def test_bad_input_other(tmp_path):
+    with pytest.raises(InputError, match="unknown law"):
+        run_biaxial(str(tmp_path), law="plastic")
+    with pytest.raises(InputError, match="unknown element"):
+        Model(skfem.MeshQuad(), "p2")
+    with pytest.raises(InputError, match="MeshQuad"):
+        Model(skfem.MeshTri(), "q4")
+    assert parse_mesh("16x32") == (16, 32)
+    # a folder holding a run is not silently overwritten; a resume with other parameters is refused
+    kw = dict(law="toy", steps=1, mesh="1x2", vtk=False, hdf5=False, plots=False)
+    run_biaxial(str(tmp_path), **kw)
+    with pytest.raises(InputError, match="already holds a run"):
+        run_biaxial(str(tmp_path), **kw)
+    with pytest.raises(InputError, match="other parameters.*sigma3"):
+        run_biaxial(str(tmp_path), resume=True, **dict(kw, sigma3=3e5))
+    # the command line reports them as errors, exit code 2
+    assert cli.main(["fe2", "biaxial", "--law", "toy", "--mesh", "4by8", "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["fe2", "biaxial", "--law", "toy", "--sigma3", "-1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_point_set_protocol_errors():
+    with pytest.raises(InputError, match="has no trial"):
+        SerialPoints(lambda i: object(), 2)
+    pts = SerialPoints(ElasticFactory(S3), 2)
+    with pytest.raises(ValueError, match="shape"):
+        pts.trial(np.zeros((3, 3)))

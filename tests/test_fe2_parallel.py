@@ -1,0 +1,104 @@
+"""FE² point sets: serial = worker processes = MPI, bitwise; errors cross process boundaries."""
+import csv
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from yade_fe2 import cli
+from yade_fe2.errors import ConvergenceError
+from yade_fe2.fe2 import HyperbolicElastic, HyperbolicFactory
+from yade_fe2.fe2.points import ProcessPoints, SerialPoints, WorkerError, partition
+
+ARGS = ["fe2", "biaxial", "--law", "toy", "--heterogeneous", "--seed", "3", "--steps", "4",
+        "--mesh", "2x4", "--element", "q8", "--axial-strain", "0.02", "--no-plots", "--quiet",
+        "--save-cells", "none"]
+
+
+def curve_without_wall_time(folder):
+    with open(os.path.join(folder, "curve.csv"), newline="") as f:
+        rows = list(csv.reader(f))
+    k = rows[0].index("wall_time")
+    return [r[:k] + r[k + 1:] for r in rows]
+
+
+def h5_arrays(folder):
+    import h5py
+
+    out = {}
+    with h5py.File(os.path.join(folder, "results.h5")) as f:
+        for step, g in f["steps"].items():
+            for name in ("u", "strain", "stress", "reactions"):
+                out[step, name] = g[name][()]
+            out[step, "residuals"] = g.attrs["residuals"]
+    return out
+
+
+def assert_same_run(a, b):
+    assert curve_without_wall_time(a) == curve_without_wall_time(b)  # the text of repr(float)
+    ha, hb = h5_arrays(a), h5_arrays(b)
+    assert ha.keys() == hb.keys()
+    for k in ha:
+        assert np.array_equal(ha[k], hb[k]), k
+
+
+def test_serial_processes_mpi_bitwise_identical(tmp_path):
+    serial, procs, mpi = (str(tmp_path / n) for n in ("serial", "procs", "mpi"))
+    assert cli.main(ARGS + ["--out", serial]) == 0
+    assert cli.main(ARGS + ["--workers", "2", "--out", procs]) == 0
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    run = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable,
+                          "-m", "yade_fe2", *ARGS, "--mpi", "--json", "--out", mpi],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.count('"peak_deviator"') == 1  # one JSON line, from rank 0
+    assert_same_run(serial, procs)
+    assert_same_run(serial, mpi)
+
+
+def test_process_points_match_serial_points():
+    n = 13
+    factory = HyperbolicFactory(2e5, heterogeneity=0.2, seed=5)
+    rng = np.random.default_rng(0)
+    d = 1e-3 * rng.standard_normal((n, 3))
+    serial = SerialPoints(factory, n)
+    s1, c1 = serial.trial(d)
+    with ProcessPoints(factory, n, workers=3, start_method="spawn") as procs:
+        assert [len(b) for b in procs.blocks] == [len(b) for b in partition(n, 3)]
+        s2, c2 = procs.trial(d)
+        assert np.array_equal(s1, s2) and np.array_equal(c1, c2)
+        procs.commit()
+        serial.commit()
+        assert np.array_equal(procs.stress, serial.stress)
+        f1, f2 = serial.fields(), procs.fields()
+        assert f1.keys() == f2.keys() and all(np.array_equal(f1[k], f2[k]) for k in f1)
+        states = procs.states()
+    restored = SerialPoints(None, n, states=states)  # a checkpoint moves across modes
+    assert np.array_equal(restored.trial(d)[0], serial.trial(d)[0])
+
+
+class Fragile(HyperbolicElastic):
+    """Fails (ConvergenceError) at points >= 5 on large increments; kills its process on NaN."""
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, 2e5, max_dstrain=1e-3 if point >= 5 else 1.0)
+
+    def trial(self, dstrain):
+        if np.isnan(dstrain).any():
+            os._exit(3)
+        return super().trial(dstrain)
+
+
+def test_worker_errors_are_reported():
+    with ProcessPoints(Fragile, 9, workers=2) as pts:
+        with pytest.raises(ConvergenceError, match="point 5: strain increment") as info:
+            pts.trial(np.full((9, 3), 2e-3))
+        assert info.value.state == {"point": 5}
+        pts.trial(np.zeros((9, 3)))  # still usable after a failed trial
+        with pytest.raises(WorkerError, match="died"):
+            pts.trial(np.full((9, 3), np.nan))
+    serial = SerialPoints(Fragile, 9)
+    with pytest.raises(ConvergenceError, match="point 5: strain increment"):
+        serial.trial(np.full((9, 3), 2e-3))
