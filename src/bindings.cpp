@@ -3,7 +3,9 @@
 
 namespace py = pybind11;
 
+void bind_gem(py::module_& m);
+
 PYBIND11_MODULE(_core, m) {
-    m.doc() = "Compiled core of yade-fe2 (GEM periodic-cell solver).";
-    m.attr("abi_version") = 1;
+    m.doc() = "Compiled core of yade-fe2: the quasi-static GEM periodic-cell solver.";
+    bind_gem(m);
 }

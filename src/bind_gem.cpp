@@ -1,0 +1,117 @@
+// Bindings of gem::Cell: arrays in and out as NumPy, no logic beyond conversion.
+#include <pybind11/eigen.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include "gem_cell.hpp"
+
+namespace py = pybind11;
+
+namespace {
+
+using IntArray = Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>;
+using IntMat = Eigen::Matrix<std::int64_t, Eigen::Dynamic, Eigen::Dynamic>;
+
+void set_pairs(gem::Cell& cell, const IntArray& i, const IntArray& j, const IntMat& shift,
+               const gem::VecX& fn, const gem::VecX& ft, const std::vector<bool>& bonded,
+               const std::vector<bool>& active) {
+    const auto m = i.size();
+    if (j.size() != m || shift.rows() != m || shift.cols() != 2 || fn.size() != m ||
+        ft.size() != m || static_cast<long>(bonded.size()) != m ||
+        static_cast<long>(active.size()) != m)
+        throw std::invalid_argument("pair arrays must all have one row per pair (shift: (M, 2))");
+    std::vector<gem::Pair> pairs(m);
+    for (Eigen::Index c = 0; c < m; ++c)
+        pairs[c] = {static_cast<int>(i[c]), static_cast<int>(j[c]), static_cast<int>(shift(c, 0)),
+                    static_cast<int>(shift(c, 1)), fn[c], ft[c], bonded[c], active[c]};
+    cell.set_pairs(pairs);
+}
+
+py::dict pairs(const gem::Cell& cell) {
+    const auto& p = cell.pairs();
+    const auto m = static_cast<Eigen::Index>(p.size());
+    IntArray i(m), j(m);
+    IntMat shift(m, 2);
+    gem::VecX fn(m), ft(m);
+    std::vector<bool> bonded(m), active(m);
+    for (Eigen::Index c = 0; c < m; ++c) {
+        i[c] = p[c].i;
+        j[c] = p[c].j;
+        shift(c, 0) = p[c].sx;
+        shift(c, 1) = p[c].sy;
+        fn[c] = p[c].fn;
+        ft[c] = p[c].ft;
+        bonded[c] = p[c].bonded;
+        active[c] = p[c].active;
+    }
+    py::dict d;
+    d["i"] = i;
+    d["j"] = j;
+    d["shift"] = shift;
+    d["fn"] = fn;
+    d["ft"] = ft;
+    d["bonded"] = bonded;
+    d["active"] = active;
+    return d;
+}
+
+}  // namespace
+
+void bind_gem(py::module_& m) {
+    py::class_<gem::ContactLaw>(m, "ContactLaw")
+        .def(py::init<double, double, double, double>(), py::arg("kn"), py::arg("kt"),
+             py::arg("tan_phi"), py::arg("cohesion"))
+        .def_readonly("kn", &gem::ContactLaw::kn)
+        .def_readonly("kt", &gem::ContactLaw::kt)
+        .def_readonly("tan_phi", &gem::ContactLaw::tan_phi)
+        .def_readonly("cohesion", &gem::ContactLaw::cohesion);
+
+    py::class_<gem::SolveOptions>(m, "SolveOptions")
+        .def(py::init<>())
+        .def_readwrite("tol", &gem::SolveOptions::tol)
+        .def_readwrite("max_iter", &gem::SolveOptions::max_iter)
+        .def_readwrite("regularization", &gem::SolveOptions::regularization)
+        .def_readwrite("max_strain_iter", &gem::SolveOptions::max_strain_iter)
+        .def_readwrite("max_relax", &gem::SolveOptions::max_relax)
+        .def_readwrite("max_relaxations", &gem::SolveOptions::max_relaxations)
+        .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol);
+
+    py::class_<gem::SolveReport>(m, "SolveReport")
+        .def_readonly("converged", &gem::SolveReport::converged)
+        .def_readonly("needs_refresh", &gem::SolveReport::needs_refresh)
+        .def_readonly("iterations", &gem::SolveReport::iterations)
+        .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
+        .def_readonly("residual", &gem::SolveReport::residual)
+        .def_readonly("stress_residual", &gem::SolveReport::stress_residual)
+        .def_readonly("message", &gem::SolveReport::message);
+
+    py::class_<gem::Cell>(m, "GemCell")
+        .def(py::init<const gem::Mat2&, const gem::MatX&, const gem::VecX&, const gem::VecX&,
+                      const gem::ContactLaw&, double>(),
+             py::arg("hsize"), py::arg("centres"), py::arg("radii"), py::arg("rotations"),
+             py::arg("law"), py::arg("thickness"))
+        .def("copy", [](const gem::Cell& c) { return gem::Cell(c); })
+        .def("set_pairs", &set_pairs, py::arg("i"), py::arg("j"), py::arg("shift"), py::arg("fn"),
+             py::arg("ft"), py::arg("bonded"), py::arg("active"))
+        .def("pairs", &pairs)
+        .def("set_margin", &gem::Cell::set_margin, py::arg("margin"))
+        .def_property_readonly("margin", &gem::Cell::margin)
+        .def("solve", &gem::Cell::solve, py::arg("de"), py::arg("stress_mask"), py::arg("target"),
+             py::arg("options"), py::call_guard<py::gil_scoped_release>())
+        .def("commit", &gem::Cell::commit)
+        .def_property_readonly("stress", &gem::Cell::stress)
+        .def_property_readonly("strain_increment", &gem::Cell::strain_increment)
+        .def_property_readonly("tangent", &gem::Cell::tangent)
+        .def_property_readonly("fluctuation", &gem::Cell::fluctuation)
+        .def_property_readonly("status", &gem::Cell::status)
+        .def_property_readonly("trial_fn", &gem::Cell::trial_fn)
+        .def_property_readonly("trial_ft", &gem::Cell::trial_ft)
+        .def_property_readonly("trial_bonded", &gem::Cell::trial_bonded)
+        .def_property_readonly("unbalanced", &gem::Cell::unbalanced)
+        .def_property_readonly("closing_bound", &gem::Cell::closing_bound)
+        .def_property_readonly("hsize", &gem::Cell::hsize)
+        .def_property_readonly("centres", &gem::Cell::centres)
+        .def_property_readonly("radii", &gem::Cell::radii)
+        .def_property_readonly("rotations", &gem::Cell::rotations)
+        .def_property_readonly("thickness", &gem::Cell::thickness);
+}

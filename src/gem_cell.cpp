@@ -1,0 +1,421 @@
+// Quasi-static GEM periodic cell: contact evaluation, exact Jacobian, Newton / LM solve and the
+// statically condensed homogenized tangent. See gem_cell.hpp for the formulation.
+#include "gem_cell.hpp"
+
+#include <Eigen/SparseLU>
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace gem {
+
+namespace {
+
+Mat2 strain_matrix(const Vec3& e) {
+    Mat2 E;
+    E << e[0], 0.5 * e[2], 0.5 * e[2], e[1];
+    return E;
+}
+
+}  // namespace
+
+Cell::Cell(const Mat2& hsize, const MatX& centres, const VecX& radii, const VecX& rotations,
+           const ContactLaw& law, double thickness)
+    : n_(static_cast<int>(radii.size())), H_(hsize), x_(centres), r_(radii), theta_(rotations),
+      law_(law), thickness_(thickness) {
+    if (centres.rows() != n_ || centres.cols() != 2 || rotations.size() != n_)
+        throw std::invalid_argument("centres must be (N, 2) and rotations (N,) for N radii");
+    if (std::abs(H_.determinant()) <= 0.0) throw std::invalid_argument("degenerate cell vectors");
+    if (!(law.kn > 0 && law.kt > 0 && thickness > 0 && law.tan_phi >= 0 && law.cohesion >= 0))
+        throw std::invalid_argument("kn, kt, thickness must be > 0, tan_phi and cohesion >= 0");
+    rmax_ = n_ ? r_.maxCoeff() : 0.0;
+    w_since_ = MatX::Zero(n_, 2);
+    du_ = VecX::Zero(3 * n_);
+}
+
+void Cell::set_pairs(const std::vector<Pair>& pairs) {
+    for (const Pair& p : pairs)
+        if (p.i < 0 || p.j < 0 || p.i >= n_ || p.j >= n_)
+            throw std::invalid_argument("pair refers to a grain index outside 0..N-1");
+    pairs_ = pairs;
+    trial_valid_ = false;
+}
+
+void Cell::set_margin(double margin) {
+    margin_ = margin;
+    F_since_.setIdentity();
+    w_since_.setZero();
+}
+
+void Cell::evaluate(bool jacobian) {
+    const Mat2 F = Mat2::Identity() + strain_matrix(e_);
+    const double V0 = std::abs(H_.determinant()) * thickness_;
+    const double detF = F.determinant();
+    const double V = V0 * detF;
+    const double kn = law_.kn, kt = law_.kt, mu = law_.tan_phi;
+    const std::size_t m = pairs_.size();
+
+    force_.setZero(3 * n_);
+    fn_.setZero(m);
+    ft_.setZero(m);
+    status_.assign(m, Open);
+    bonded_.assign(m, 0);
+    Vec3 S = Vec3::Zero();
+    Mat3 dS_de = Mat3::Zero();
+    if (jacobian) {
+        trip_.clear();
+        trip_.reserve(36 * m + 3 * n_);
+        B_.setZero(3 * n_, 3);
+        Cs_.setZero(3, 3 * n_);
+    }
+    double sum_f = 0.0;
+    int n_loaded = 0;
+
+    for (std::size_t c = 0; c < m; ++c) {
+        const Pair& p = pairs_[c];
+        const int i = p.i, j = p.j;
+        const Vec2 l0 = x_.row(j).transpose() - x_.row(i).transpose() + H_ * Vec2(p.sx, p.sy);
+        const Vec2 ui = du_.segment<2>(3 * i), uj = du_.segment<2>(3 * j);
+        const double qi = du_[3 * i + 2], qj = du_[3 * j + 2];
+        const Vec2 l = F * l0 + uj - ui;
+        const double d = l.norm();
+        const Vec2 n = l / d;
+        const Vec2 t(-n[1], n[0]);
+        const double delta = r_[i] + r_[j] - d;
+        bool bonded = p.bonded;
+        if (delta <= 0.0 && !bonded) continue;
+
+        const double fn = -kn * delta;
+        const double ft0 = p.active ? p.ft : 0.0;
+        const Vec2 dl = l - l0;
+        const double dut = dl.dot(t) - qi - qj;
+        const double ft_trial = ft0 + kt * dut;
+        if (bonded) {
+            const double c_ = law_.cohesion;
+            const bool tension_break = fn > 0.0 && std::hypot(fn, ft_trial) > c_;
+            const bool shear_break = std::abs(ft_trial) > -fn * mu + c_;
+            if (tension_break || shear_break) {
+                bonded = false;
+                if (delta <= 0.0) continue;
+            }
+        }
+        const double limit = -fn * mu + (bonded ? law_.cohesion : 0.0);
+        const bool slip = std::abs(ft_trial) > limit;
+        const double sgn = ft_trial >= 0.0 ? 1.0 : -1.0;
+        const double ft = slip ? sgn * limit : ft_trial;
+
+        fn_[c] = fn;
+        ft_[c] = ft;
+        status_[c] = slip ? Slip : Stick;
+        bonded_[c] = bonded;
+        const Vec2 f = fn * n + ft * t;
+        sum_f += std::hypot(fn, ft);
+        ++n_loaded;
+
+        force_.segment<2>(3 * i) += f;
+        force_[3 * i + 2] += ft;
+        force_.segment<2>(3 * j) -= f;
+        force_[3 * j + 2] += ft;
+        S += Vec3(f[0] * l[0], f[1] * l[1], 0.5 * (f[0] * l[1] + f[1] * l[0]));
+
+        if (!jacobian) continue;
+        // Derivatives through the branch vector l.
+        const Eigen::RowVector2d dfn_dl = kn * n.transpose();
+        const double stretch = 1.0 - dl.dot(n) / d;
+        Eigen::RowVector2d dft_dl;
+        double dft_dq;
+        if (slip) {
+            dft_dl = -sgn * mu * dfn_dl;
+            dft_dq = 0.0;
+        } else {
+            dft_dl = kt * stretch * t.transpose();
+            dft_dq = -kt;
+        }
+        const Mat2 Df_l = n * dfn_dl + (fn / d) * (t * t.transpose()) + t * dft_dl
+                          - (ft / d) * (n * t.transpose());
+        const Vec2 df_q = t * dft_dq;
+
+        // dG/dz over z = (ui, qi, uj, qj), G = (f, ft, -f, ft) the forces on i and j.
+        Eigen::Matrix<double, 6, 6> dG;
+        Eigen::Matrix<double, 2, 6> df_dz;
+        df_dz << -Df_l, df_q, Df_l, df_q;
+        Eigen::Matrix<double, 1, 6> dft_dz;
+        dft_dz << -dft_dl, dft_dq, dft_dl, dft_dq;
+        dG << df_dz, dft_dz, -df_dz, dft_dz;
+        const int base[2] = {3 * i, 3 * j};
+        for (int a = 0; a < 6; ++a)
+            for (int b = 0; b < 6; ++b)
+                if (dG(a, b) != 0.0)
+                    trip_.emplace_back(base[a / 3] + a % 3, base[b / 3] + b % 3, -dG(a, b));
+
+        Eigen::Matrix<double, 2, 3> L;
+        L << l0[0], 0.0, 0.5 * l0[1], 0.0, l0[1], 0.5 * l0[0];
+        const Eigen::Matrix<double, 2, 3> df_de = Df_l * L;
+        const Eigen::RowVector3d dft_de = dft_dl * L;
+        B_.block<2, 3>(3 * i, 0) -= df_de;
+        B_.row(3 * i + 2) -= dft_de;
+        B_.block<2, 3>(3 * j, 0) += df_de;
+        B_.row(3 * j + 2) -= dft_de;
+
+        Eigen::Matrix<double, 3, 2> Af, Al;
+        Af << l[0], 0.0, 0.0, l[1], 0.5 * l[1], 0.5 * l[0];
+        Al << f[0], 0.0, 0.0, f[1], 0.5 * f[1], 0.5 * f[0];
+        const Eigen::Matrix<double, 3, 6> ds_dz = Af * df_dz;
+        Cs_.block<3, 2>(0, 3 * i) += ds_dz.block<3, 2>(0, 0) - Al;
+        Cs_.col(3 * i + 2) += ds_dz.col(2);
+        Cs_.block<3, 2>(0, 3 * j) += ds_dz.block<3, 2>(0, 3) + Al;
+        Cs_.col(3 * j + 2) += ds_dz.col(5);
+        dS_de += Af * df_de + Al * L;
+    }
+
+    stress_ = S / V;
+    mean_force_ = n_loaded ? sum_f / n_loaded : 0.0;
+    if (jacobian) {
+        Cs_ /= V;
+        const Eigen::RowVector3d dV_de = V0 * Eigen::RowVector3d(F(1, 1), F(0, 0), -0.5 * e_[2]);
+        Ce_ = dS_de / V - stress_ * dV_de / V;
+    }
+    trial_valid_ = true;
+}
+
+void Cell::compute_closing_bound() {
+    const Mat2 Fs = Mat2::Identity() + strain_matrix(e_);
+    const Mat2 Ftot = Fs * F_since_;
+    double wmax = 0.0;
+    for (int a = 0; a < n_; ++a) {
+        const Vec2 w = Fs * w_since_.row(a).transpose() + du_.segment<2>(3 * a);
+        wmax = std::max(wmax, w.norm());
+    }
+    const double g = (Ftot - Mat2::Identity()).operatorNorm();
+    closing_bound_ = g < 1.0 ? 2.0 * wmax + g * (2.0 * rmax_ + margin_) / (1.0 - g)
+                             : std::numeric_limits<double>::infinity();
+}
+
+SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, const Vec3& target,
+                        const SolveOptions& opts) {
+    SolveReport rep;
+    const int ndof = 3 * n_;
+    const double tiny_force = law_.kn * (n_ ? r_.mean() : 1.0) * 1e-12;
+    du_.setZero(ndof);
+    e_ = de;
+    evaluate(true);
+    const std::array<bool, 3> no_mask = {false, false, false};
+
+    // Scales fixed for the whole solve, so that a state whose contacts all opened cannot look
+    // balanced to the line search; convergence is judged on the current mean contact force.
+    const double fscale0 = std::max(mean_force_, tiny_force);
+    double sscale = 0.0;
+    for (int k = 0; k < 3; ++k)
+        if (stress_mask[k]) sscale = std::max(sscale, std::abs(target[k]));
+    sscale = std::max({sscale, stress_.cwiseAbs().maxCoeff(), 1e-300});
+    double rf = 0.0, rs = 0.0, merit = 0.0;
+    auto measure = [&]() {
+        const double fmax = ndof ? force_.cwiseAbs().maxCoeff() : 0.0;
+        rf = fmax / std::max(mean_force_, tiny_force);
+        rs = 0.0;
+        for (int k = 0; k < 3; ++k)
+            if (stress_mask[k]) rs = std::max(rs, std::abs(stress_[k] - target[k]) / sscale);
+        merit = std::pow(fmax / fscale0, 2);
+    };
+    measure();
+
+    Eigen::SparseLU<SpMat, Eigen::COLAMDOrdering<int>> lu;
+    SpMat K(ndof, ndof);
+    const double reg = opts.regularization * law_.kn;
+    // Factorizes the stiffness K = -dF/du (+ regularization) at the trial state.
+    auto factorize = [&]() {
+        K.setFromTriplets(trip_.begin(), trip_.end());
+        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg;
+        K.makeCompressed();
+        lu.analyzePattern(K);
+        lu.factorize(K);
+        return lu.info() == Eigen::Success;
+    };
+    // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
+    // the components in `mask` driven to their targets (the others keep their strain).
+    auto newton_step = [&](const std::array<bool, 3>& mask, VecX& d_u, Vec3& d_e) {
+        MatX rhs(ndof, 4);
+        rhs.col(0) = force_;
+        rhs.rightCols(3) = B_;
+        const MatX X = lu.solve(rhs);
+        const Mat3 Chat = Ce_ - Cs_ * X.rightCols(3);
+        const Vec3 sF = Cs_ * X.col(0);
+        d_e.setZero();
+        std::vector<int> fr;
+        for (int k = 0; k < 3; ++k)
+            if (mask[k]) fr.push_back(k);
+        if (!fr.empty()) {
+            const int nf = static_cast<int>(fr.size());
+            MatX A(nf, nf);
+            VecX b(nf);
+            for (int a = 0; a < nf; ++a) {
+                b[a] = target[fr[a]] - stress_[fr[a]] - sF[fr[a]];
+                for (int c = 0; c < nf; ++c) A(a, c) = Chat(fr[a], fr[c]);
+            }
+            const VecX x = A.fullPivLu().solve(b);
+            for (int a = 0; a < nf; ++a) d_e[fr[a]] = x[a];
+            const double de_max = d_e.cwiseAbs().maxCoeff();
+            if (de_max > opts.max_strain_iter) {
+                // Trust region on the macro strain: a larger strain change than the contact
+                // overlaps can absorb would open every contact at once.
+                d_e *= opts.max_strain_iter / de_max;
+            }
+        }
+        d_u = X.col(0) - X.rightCols(3) * d_e;
+        return Chat;
+    };
+    // One Newton iteration with backtracking on the residual (unbalanced forces, plus stress
+    // errors of `mask`); false if no step length reduces it (the state is left unchanged).
+    auto newton_iteration = [&](const std::array<bool, 3>& mask) {
+        ++rep.iterations;
+        if (!factorize()) return false;
+        VecX d_u(ndof);
+        Vec3 d_e;
+        newton_step(mask, d_u, d_e);
+        const VecX du_old = du_;
+        const Vec3 e_old = e_;
+        const bool with_stress = mask != no_mask;
+        const double merit_old = merit + (with_stress ? rs * rs : 0.0);
+        for (double alpha = 1.0; alpha >= 0.124; alpha *= 0.5) {
+            du_ = du_old + alpha * d_u;
+            e_ = e_old + alpha * d_e;
+            evaluate(true);
+            measure();
+            if (merit + (with_stress ? rs * rs : 0.0) < merit_old) return true;
+        }
+        du_ = du_old;
+        e_ = e_old;
+        evaluate(true);
+        measure();
+        return false;
+    };
+    // Dynamic relaxation of the grains at fixed macro strain, with kinetic damping, for where
+    // Newton's method fails (a force chain buckles, a grain rolls off): explicit pseudo-dynamics
+    // with Gershgorin masses (stable at unit time step, with room for new contacts), velocities
+    // zeroed at every kinetic-energy peak, until the relative unbalanced force is below `goal`.
+    auto relax = [&](double goal) {
+        VecX mass, vel = VecX::Zero(ndof);
+        double ke_prev = 0.0;
+        for (int it = 0; it < opts.max_relax && rf >= goal; ++it) {
+            if (it % 20 == 0) {
+                if (it) evaluate(true);
+                mass = VecX::Constant(ndof, 2.0 * (law_.kn + law_.kt));
+                for (const auto& tr : trip_) mass[tr.row()] += std::abs(tr.value());
+            }
+            vel += force_.cwiseQuotient(mass);
+            du_ += vel;
+            evaluate(false);
+            measure();
+            ++rep.damped_iterations;
+            const double ke = vel.dot(mass.cwiseProduct(vel));
+            if (ke < ke_prev) {
+                vel.setZero();
+                ke_prev = 0.0;
+            } else {
+                ke_prev = ke;
+            }
+        }
+        evaluate(true);
+        measure();
+    };
+    // Static equilibrium of the grains at the current macro strain: Newton, and relaxation
+    // rounds of decreasing goal wherever Newton stalls.
+    auto equilibrate = [&]() {
+        int relaxations = 0;
+        while (rf >= opts.tol) {
+            if (rep.iterations >= opts.max_iter) return false;
+            if (newton_iteration(no_mask)) continue;
+            if (relaxations >= opts.max_relaxations) return false;
+            relax(std::max(0.5 * opts.tol, opts.relax_tol * std::pow(1e-2, relaxations++)));
+        }
+        return true;
+    };
+
+    bool ok = false;
+    const bool mixed = stress_mask != no_mask;
+    // Monolithic Newton on grains and stress-driven strains together (the fast path).
+    while (true) {
+        if (rf < opts.tol && rs < opts.tol) {
+            ok = true;
+            break;
+        }
+        if (rep.iterations >= opts.max_iter || !newton_iteration(stress_mask)) break;
+    }
+    if (!ok && !mixed) ok = equilibrate();
+    if (!ok && mixed) {
+        // Nested: equilibrate the grains at fixed strain, then correct the stress-driven strains
+        // with the condensed tangent, halving the correction while it does not reduce the
+        // stress error.
+        ok = true;
+        while (ok && rs >= opts.tol) {
+            if (!(ok = equilibrate())) break;
+            if (rs < opts.tol) break;
+            if (!(ok = factorize()) || rep.iterations >= opts.max_iter) {
+                ok = false;
+                break;
+            }
+            VecX d_u(ndof);
+            Vec3 d_e;
+            newton_step(stress_mask, d_u, d_e);
+            const VecX du_old = du_;
+            const Vec3 e_old = e_;
+            const double rs_old = rs;
+            bool reduced = false;
+            for (double alpha = 1.0; alpha >= 1.0 / 64 && !reduced; alpha *= 0.5) {
+                du_ = du_old + alpha * d_u;
+                e_ = e_old + alpha * d_e;
+                evaluate(true);
+                measure();
+                if (!(ok = equilibrate())) break;
+                reduced = rs < rs_old;
+            }
+            if (ok && !reduced) {
+                ok = false;
+                rep.message = "stress targets cannot be reached: the cell has no stiffness left";
+            }
+        }
+        ok = ok && rf < opts.tol && rs < opts.tol;
+    }
+
+    if (ok) {
+        if (!factorize()) throw std::runtime_error("singular cell stiffness at the converged state");
+        VecX tmp_u(ndof);
+        Vec3 tmp_e;
+        tangent_ = newton_step(no_mask, tmp_u, tmp_e);
+        compute_closing_bound();
+        rep.converged = true;
+        rep.needs_refresh = closing_bound_ >= margin_;
+    } else if (rep.message.empty()) {
+        rep.message = "no equilibrium within " + std::to_string(rep.iterations) + " Newton and " +
+                      std::to_string(rep.damped_iterations) + " relaxation iterations";
+    }
+    rep.residual = rf;
+    rep.stress_residual = rs;
+    trial_valid_ = ok;
+    return rep;
+}
+
+void Cell::commit() {
+    if (!trial_valid_) throw std::runtime_error("commit() needs a converged solve()");
+    const Mat2 F = Mat2::Identity() + strain_matrix(e_);
+    for (int a = 0; a < n_; ++a) {
+        const Vec2 u = du_.segment<2>(3 * a);
+        x_.row(a) = (F * x_.row(a).transpose() + u).transpose();
+        w_since_.row(a) = (F * w_since_.row(a).transpose() + u).transpose();
+        theta_[a] += du_[3 * a + 2] / r_[a];
+    }
+    H_ = F * H_;
+    F_since_ = F * F_since_;
+    for (std::size_t c = 0; c < pairs_.size(); ++c) {
+        Pair& p = pairs_[c];
+        p.fn = fn_[c];
+        p.ft = ft_[c];
+        p.active = status_[c] != Open;
+        p.bonded = p.bonded && bonded_[c];
+    }
+    du_.setZero();
+    e_.setZero();
+    trial_valid_ = false;
+}
+
+}  // namespace gem

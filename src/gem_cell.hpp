@@ -1,0 +1,150 @@
+// Quasi-static granular element method (GEM) for a periodic cell of rigid disks.
+//
+// Unknowns of a load step, measured from the committed state: the periodic fluctuation
+// increments of every grain (dux, duy, r*dtheta) and the macro strain increment
+// e = (dexx, deyy, dgxy) (engineering shear). Grain centres move as
+// x = (I + dE) x0 + du, the cell as H = (I + dE) H0. Contacts are linear springs kn, kt with
+// Coulomb friction and cohesion (tension cut-off, broken for good), forces evaluated from the
+// committed state with a return mapping. Static equilibrium is solved by Newton's method on
+// the exact Jacobian and a line search; where a Newton step fails (force chains buckling), a
+// dynamic relaxation with kinetic damping carries the cell to the next stable state.
+//
+// Sign conventions follow yade_fe2/cell.py: (fn, ft) is the force on grain i by grain j in the
+// (n, t) frame, n from i to the image of j, fn < 0 in compression; stresses tension-positive in
+// Voigt order (xx, yy, xy).
+#pragma once
+
+#include <Eigen/Dense>
+#include <Eigen/Sparse>
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace gem {
+
+using Vec2 = Eigen::Vector2d;
+using Mat2 = Eigen::Matrix2d;
+using Vec3 = Eigen::Vector3d;
+using Mat3 = Eigen::Matrix3d;
+using VecX = Eigen::VectorXd;
+using MatX = Eigen::MatrixXd;
+using SpMat = Eigen::SparseMatrix<double>;
+
+struct ContactLaw {
+    double kn = 5.0e4;       // normal stiffness [N/m]
+    double kt = 3.5e4;       // tangential stiffness [N/m]
+    double tan_phi = 0.4663; // friction coefficient
+    double cohesion = 0.0;   // cohesion of bonded contacts [N]
+};
+
+// A candidate pair (from the collider) with the committed state of its contact.
+struct Pair {
+    int i = 0, j = 0;
+    int sx = 0, sy = 0;      // image shift of j
+    double fn = 0.0, ft = 0.0;
+    bool bonded = false;
+    bool active = false;     // in contact in the committed state
+};
+
+enum Status : int { Open = 0, Stick = 1, Slip = 2 };
+
+struct SolveOptions {
+    double tol = 1e-8;          // relative unbalanced force and stress-control tolerance
+    int max_iter = 100;         // Newton iterations of one solve
+    double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
+    double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
+    int max_relax = 20000;          // dynamic relaxation iterations of one relaxation
+    int max_relaxations = 6;        // relaxations in one solve
+    double relax_tol = 1e-4;        // relaxation hands back to Newton below this residual
+};
+
+struct SolveReport {
+    bool converged = false;
+    bool needs_refresh = false;  // grains moved beyond the candidate margin
+    int iterations = 0;
+    int damped_iterations = 0;   // dynamic relaxation iterations (where Newton failed)
+    double residual = 0.0;       // relative unbalanced force at exit
+    double stress_residual = 0.0;
+    std::string message;
+};
+
+class Cell {
+public:
+    Cell(const Mat2& hsize, const MatX& centres, const VecX& radii, const VecX& rotations,
+         const ContactLaw& law, double thickness);
+
+    // Candidate pairs with their committed contact states (replaces the list).
+    void set_pairs(const std::vector<Pair>& pairs);
+    const std::vector<Pair>& pairs() const { return pairs_; }
+    // Declares the candidate list complete for every pair closer than `margin` (surface gap)
+    // in the committed state; motion is measured from here on.
+    void set_margin(double margin);
+    double margin() const { return margin_; }
+
+    // Solves one step from the committed state. Components k with stress_mask[k] are driven to
+    // target[k] (Pa); the others take the strain increment de[k]. de of stress-driven components
+    // is the initial guess.
+    SolveReport solve(const Vec3& de, const std::array<bool, 3>& stress_mask, const Vec3& target,
+                      const SolveOptions& opts);
+    // Accepts the last converged solve as the committed state.
+    void commit();
+
+    // Results of the last solve (trial state).
+    const Vec3& stress() const { return stress_; }
+    const Vec3& strain_increment() const { return e_; }
+    const Mat3& tangent() const { return tangent_; }  // dsigma/de at the trial state
+    const VecX& fluctuation() const { return du_; }   // (3N): dux, duy, r*dtheta
+    const std::vector<int>& status() const { return status_; }
+    const VecX& trial_fn() const { return fn_; }
+    const VecX& trial_ft() const { return ft_; }
+    const std::vector<char>& trial_bonded() const { return bonded_; }
+    VecX unbalanced() const { return force_; }
+
+    // Committed state.
+    const Mat2& hsize() const { return H_; }
+    const MatX& centres() const { return x_; }
+    const VecX& radii() const { return r_; }
+    const VecX& rotations() const { return theta_; }
+    const ContactLaw& law() const { return law_; }
+    double thickness() const { return thickness_; }
+    // Largest distance a pair may have closed since the last set_margin, for the trial state.
+    double closing_bound() const { return closing_bound_; }
+
+private:
+    void evaluate(bool jacobian);
+    void compute_closing_bound();
+
+    int n_;
+    Mat2 H_;
+    MatX x_;
+    VecX r_, theta_;
+    ContactLaw law_;
+    double thickness_;
+    std::vector<Pair> pairs_;
+
+    // Candidate bookkeeping: motion since the candidates were made.
+    double margin_ = 0.0;
+    Mat2 F_since_ = Mat2::Identity();
+    MatX w_since_;  // fluctuation displacement since the candidates were made (N x 2)
+    double rmax_ = 0.0;
+    double closing_bound_ = 0.0;
+
+    // Trial state of the current solve.
+    VecX du_;
+    Vec3 e_ = Vec3::Zero();
+    VecX fn_, ft_;
+    std::vector<int> status_;
+    std::vector<char> bonded_;
+    VecX force_;          // unbalanced generalised forces (3N)
+    Vec3 stress_ = Vec3::Zero();
+    double mean_force_ = 0.0;
+    std::vector<Eigen::Triplet<double>> trip_;
+    MatX B_;              // -dF/de (3N x 3)
+    MatX Cs_;             // dSigma/du (3 x 3N)
+    Mat3 Ce_ = Mat3::Zero();  // dSigma/de
+    Mat3 tangent_ = Mat3::Zero();
+    bool trial_valid_ = false;
+};
+
+}  // namespace gem

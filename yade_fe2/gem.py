@@ -1,0 +1,354 @@
+"""Quasi-static granular element method (GEM) for periodic cells: the Python API of the C++ core.
+
+:class:`GemCell` brings a :class:`~yade_fe2.cell.Cell` to *static* equilibrium under a macro
+strain increment (or a mix of strain and stress targets) and returns the average stress and the
+exact homogenized tangent, the static condensation of the fluctuation degrees of freedom at the
+converged state with the current stick / slip status:
+``C = dΣ/dE = Ce - Cs K⁻¹ B`` (Voigt, engineering shear; see ``src/gem_cell.hpp``).
+
+Each step starts from the committed state, so a trial step can be repeated with another
+increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it. A step that does
+not converge is cut in halves (up to ``options.max_cuts`` times); where Newton's method fails
+(force chains buckling, grains rolling off), a damped relaxation of the cell takes over and the
+report says so. A step that still fails raises :class:`~yade_fe2.errors.ConvergenceError`
+carrying the committed cell and the residual: an unconverged stress is never returned.
+
+Candidate pairs come from YADE's periodic collider (:mod:`yade_fe2.collider`) and are refreshed
+only when grains have moved further than the margin allows.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from .cell import Cell, Contacts
+from .collider import canonical, candidate_pairs
+from .errors import ConvergenceError, InputError
+
+
+@dataclass
+class SolverOptions:
+    """Settings of the GEM solver.
+
+    Parameters
+    ----------
+    tol : float
+        Equilibrium tolerance: max unbalanced force (and moment / radius) over the mean contact
+        force, and the relative error of stress targets.
+    max_iter : int
+        Iterations of one solve before the step is cut.
+    max_cuts : int
+        How many times a failing step may be halved (``2**max_cuts`` substeps at most).
+    margin : float
+        Candidate margin as a fraction of the mean grain diameter: every pair closer than this is
+        a candidate; candidates are refreshed once grains may have closed it.
+    regularization : float
+        Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
+    """
+
+    tol: float = 1e-8
+    max_iter: int = 100
+    max_cuts: int = 8
+    margin: float = 0.25
+    regularization: float = 1e-10
+
+    def __post_init__(self):
+        if not (0 < self.tol < 1):
+            raise InputError(f"tolerance must be in (0, 1), got {self.tol!r}")
+        if self.max_iter < 1 or self.max_cuts < 0:
+            raise InputError("max_iter must be >= 1 and max_cuts >= 0")
+        if not self.margin > 0:
+            raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
+
+    def core(self):
+        o = _core.SolveOptions()
+        o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
+        return o
+
+
+@dataclass
+class StepResult:
+    """Outcome of one (possibly substepped) GEM step.
+
+    Attributes
+    ----------
+    stress : (3,) array
+        Cell stress after the step [Pa] (Voigt, tension positive).
+    tangent : (3, 3) array
+        Homogenized tangent ``dΣ/dE`` at the final state [Pa] (Voigt, engineering shear).
+    strain_increment : (3,) array
+        Macro strain increment of the step (stress-driven components solved for).
+    iterations, damped_iterations : int
+        Equilibrium iterations in all substeps, and how many needed damped relaxation.
+    residual : float
+        Final relative unbalanced force.
+    substeps, refreshes : int
+        Substeps taken and candidate refreshes made by YADE.
+    n_contacts, n_sliding : int
+        Load-bearing and sliding contacts at the final state.
+    """
+
+    stress: np.ndarray
+    tangent: np.ndarray
+    strain_increment: np.ndarray
+    iterations: int = 0
+    damped_iterations: int = 0
+    residual: float = 0.0
+    substeps: int = 1
+    refreshes: int = 0
+    n_contacts: int = 0
+    n_sliding: int = 0
+    messages: list = field(default_factory=list)
+
+
+def _core_cell(cell: Cell):
+    m = cell.material
+    law = _core.ContactLaw(m.kn, m.kt, m.tan_phi, m.cohesion)
+    return _core.GemCell(cell.hsize, cell.centres, cell.radii, cell.rotations, law, m.thickness)
+
+
+class GemCell:
+    """A periodic cell solved to static equilibrium by GEM.
+
+    Parameters
+    ----------
+    cell : Cell
+        Initial state (grains, contacts with forces, material); it is copied.
+    options : SolverOptions, optional
+    """
+
+    def __init__(self, cell: Cell, options: SolverOptions | None = None):
+        self.options = options or SolverOptions()
+        self._material = cell.material
+        self._provenance = dict(cell.provenance)
+        self._strain = cell.strain.copy()
+        self._core = _core_cell(cell)
+        c = cell.contacts
+        i, j, s = canonical(c.i, c.j, c.shift)
+        self._core.set_pairs(i, j, s, c.fn, c.ft, list(c.bonded), [True] * len(c))
+        self._stress = None
+        self._trial = None
+        self.refreshes = 0
+        self._refresh(self._core, self._base_margin())
+        self._stress = self._evaluate_stress()
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def stress(self):
+        """Committed cell stress (Voigt, Pa)."""
+        return self._stress.copy()
+
+    @property
+    def strain(self):
+        """Macro strain accumulated since the cell was made (Voigt)."""
+        return self._strain.copy()
+
+    @property
+    def n_grains(self):
+        return len(self._core.radii)
+
+    def _base_margin(self):
+        return self.options.margin * 2.0 * float(np.mean(self._core.radii))
+
+    def _evaluate_stress(self):
+        """Stress of the committed state (a zero step, equilibrium not required)."""
+        probe = self._core.copy()
+        opts = self.options.core()
+        opts.max_iter = 0
+        probe.solve(np.zeros(3), [False] * 3, np.zeros(3), opts)
+        return np.array(probe.stress)
+
+    def cell(self):
+        """The committed state as a :class:`Cell` (contacts: the load-bearing pairs)."""
+        core = self._core
+        p = core.pairs()
+        act = np.asarray(p["active"], bool)
+        contacts = Contacts(p["i"][act], p["j"][act], p["shift"][act], p["fn"][act], p["ft"][act],
+                            np.asarray(p["bonded"], bool)[act])
+        return Cell(core.hsize, core.centres, core.radii, core.rotations, self._material, contacts,
+                    self._strain, dict(self._provenance))
+
+    def copy(self):
+        """An independent copy (the same committed state, candidates and options)."""
+        new = GemCell.__new__(GemCell)
+        new.__dict__.update(self.__dict__)
+        new._core = self._core.copy()
+        new._trial = None
+        return new
+
+    def __getstate__(self):
+        p = self._core.pairs()
+        return {
+            "cell": self.cell(), "options": self.options, "pairs": p, "margin": self._core.margin,
+            "refreshes": self.refreshes, "stress": self._stress,
+        }
+
+    def __setstate__(self, state):
+        cell = state["cell"]
+        self.options = state["options"]
+        self._material, self._provenance = cell.material, cell.provenance
+        self._strain = cell.strain
+        self._core = _core_cell(cell)
+        p = state["pairs"]
+        self._core.set_pairs(p["i"], p["j"], p["shift"], p["fn"], p["ft"], p["bonded"], p["active"])
+        self._core.set_margin(state["margin"])
+        self.refreshes, self._stress, self._trial = state["refreshes"], state["stress"], None
+
+    # -- candidates ---------------------------------------------------------------------------
+    def _refresh(self, core, margin):
+        """Replace the candidates of ``core`` by YADE's, keeping every contact's state."""
+        old = core.pairs()
+        i, j, s = candidate_pairs(core.hsize, core.centres, core.radii, margin)
+        keys_new = np.column_stack([i, j, s])
+        keys_old = np.column_stack([old["i"], old["j"], old["shift"]])
+        active = np.asarray(old["active"], bool)
+        # Contacts in the committed state stay even if the collider missed them.
+        keys = np.unique(np.vstack([keys_new, keys_old[active]]), axis=0)
+        fn, ft = np.zeros(len(keys)), np.zeros(len(keys))
+        bonded, act = np.zeros(len(keys), bool), np.zeros(len(keys), bool)
+        if len(keys_old):
+            view = lambda k: np.ascontiguousarray(k).view([("", k.dtype)] * 4).ravel()
+            idx = np.searchsorted(view(keys), view(keys_old))
+            keep = active | np.asarray(old["bonded"], bool)
+            found = (idx < len(keys)) & keep
+            found[found] = (keys[idx[found]] == keys_old[found]).all(axis=1)
+            fn[idx[found]], ft[idx[found]] = old["fn"][found], old["ft"][found]
+            bonded[idx[found]] = np.asarray(old["bonded"], bool)[found]
+            act[idx[found]] = active[found]
+        core.set_pairs(keys[:, 0], keys[:, 1], keys[:, 2:4], fn, ft, list(bonded), list(act))
+        core.set_margin(margin)
+        self.refreshes += 1
+
+    # -- solving ------------------------------------------------------------------------------
+    def _solve_once(self, core, de, mask, target, result):
+        """One solve from ``core``'s committed state, refreshing candidates if needed."""
+        opts = self.options.core()
+        for _ in range(3):
+            rep = core.solve(de, mask, target, opts)
+            result.iterations += rep.iterations
+            result.damped_iterations += rep.damped_iterations
+            result.residual = rep.residual
+            if rep.damped_iterations:
+                result.messages.append(
+                    f"damped relaxation used for {rep.damped_iterations} of {rep.iterations} iterations"
+                )
+            if not (rep.converged and rep.needs_refresh):
+                return rep
+            self._refresh(core, max(self._base_margin(), 2.0 * core.closing_bound))
+            result.refreshes += 1
+        return rep
+
+    def _advance(self, core, de, mask, t0, t1, depth, result):
+        """Solve ``de`` (stress targets from t0 to t1) on ``core``, halving on failure."""
+        rep = self._solve_once(core, de, mask, t1, result)
+        if rep.converged:
+            result.strain_increment = result.strain_increment + np.array(core.strain_increment)
+            return
+        if depth >= self.options.max_cuts:
+            raise ConvergenceError(
+                f"GEM cell did not reach equilibrium: {rep.message} (relative unbalanced force "
+                f"{rep.residual:.3g}, stress residual {rep.stress_residual:.3g}) after "
+                f"{depth} step cuts; reduce the strain increment or loosen the tolerance",
+                residual=rep.residual, state=self.cell(),
+            )
+        mid = 0.5 * (t0 + t1)
+        result.substeps += 1
+        self._advance(core, 0.5 * de, mask, t0, mid, depth + 1, result)
+        core.commit()
+        self._advance(core, 0.5 * de, mask, mid, t1, depth + 1, result)
+
+    def trial(self, de, stress_mask=(False, False, False), target=None):
+        """Solve a step from the committed state without committing it.
+
+        Parameters
+        ----------
+        de : (3,) array
+            Strain increment ``(dexx, deyy, dgxy)``; for stress-driven components an initial guess.
+        stress_mask : 3 bools
+            Components held at ``target`` stress instead of driven by ``de``.
+        target : (3,) array, optional
+            Stress targets [Pa] of the masked components (others ignored).
+
+        Returns
+        -------
+        StepResult
+        """
+        de = np.asarray(de, float).reshape(3)
+        mask = [bool(m) for m in stress_mask]
+        target = np.zeros(3) if target is None else np.asarray(target, float).reshape(3)
+        if not np.all(np.isfinite(de)) or not np.all(np.isfinite(target)):
+            raise InputError("strain increments and stress targets must be finite numbers")
+        result = StepResult(np.zeros(3), np.zeros((3, 3)), np.zeros(3))
+        core = self._core
+        rep = self._solve_once(core, de, mask, target, result)
+        if rep.converged:
+            result.strain_increment = np.array(core.strain_increment)
+        else:
+            core = self._core.copy()
+            t0 = np.where(mask, self._stress, target)
+            self._advance(core, de, mask, t0, target, 0, result)
+        status = np.asarray(core.status)
+        result.stress = np.array(core.stress)
+        result.tangent = np.array(core.tangent)
+        result.n_contacts = int(np.count_nonzero(status))
+        result.n_sliding = int(np.count_nonzero(status == 2))
+        self._trial = (core, result)
+        return result
+
+    def commit(self):
+        """Accept the last trial as the committed state."""
+        if self._trial is None:
+            raise RuntimeError("commit() needs a successful trial() first")
+        core, result = self._trial
+        core.commit()
+        self._core = core
+        self._strain = self._strain + result.strain_increment
+        self._stress = result.stress.copy()
+        self._trial = None
+
+    def step(self, de, stress_mask=(False, False, False), target=None):
+        """:meth:`trial` then :meth:`commit`; returns the :class:`StepResult`."""
+        result = self.trial(de, stress_mask, target)
+        self.commit()
+        return result
+
+    # -- micro fields of the last trial -------------------------------------------------------
+    def trial_fields(self):
+        """Micro fields of the last trial state, for the paper's micro figures.
+
+        Returns a dict with ``fluctuation`` (N, 3): fluctuation increments (dux, duy, r dθ) of the
+        step, ``status`` (M,) (0 open, 1 stick, 2 slip), ``fn``, ``ft`` (M,) trial forces, and the
+        candidate pairs ``i``, ``j``, ``shift``.
+        """
+        if self._trial is None:
+            raise RuntimeError("trial_fields() needs a trial() first")
+        core = self._trial[0]
+        p = core.pairs()
+        return {
+            "fluctuation": np.array(core.fluctuation).reshape(-1, 3), "status": np.array(core.status),
+            "fn": np.array(core.trial_fn), "ft": np.array(core.trial_ft),
+            "i": p["i"], "j": p["j"], "shift": p["shift"],
+        }
+
+
+def equilibrium_residual(cell: Cell):
+    """Relative unbalanced force of a cell's stored contact forces (max over grains / mean force).
+
+    An independent check of a cell file: sums the stored forces on every grain, in Python.
+    """
+    c = cell.contacts
+    if not len(c):
+        return 0.0
+    l = cell.branch_vectors()
+    n = l / np.linalg.norm(l, axis=1)[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    f = c.fn[:, None] * n + c.ft[:, None] * t
+    total = np.zeros((cell.n_grains, 3))
+    np.add.at(total[:, :2], c.i, f)
+    np.add.at(total[:, :2], c.j, -f)
+    np.add.at(total[:, 2], c.i, c.ft)
+    np.add.at(total[:, 2], c.j, c.ft)
+    return float(np.abs(total).max() / np.mean(np.hypot(c.fn, c.ft)))
