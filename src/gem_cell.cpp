@@ -195,7 +195,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
                         const SolveOptions& opts) {
     SolveReport rep;
     const int ndof = 3 * n_;
-    const double tiny_force = law_.kn * (n_ ? r_.mean() : 1.0) * 1e-12;
+    // Force scale of an unloaded cell: below it, unbalanced forces are round-off.
+    const double tiny_force = law_.kn * (n_ ? r_.mean() : 1.0) * 1e-6;
     du_.setZero(ndof);
     e_ = de;
     evaluate(true);

@@ -1,0 +1,190 @@
+"""GEM cell solver: closed-form lattice moduli, finite-difference tangents, contact limits,
+equilibrium checked independently, mixed control, restart and errors."""
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from yade_fe2 import ConvergenceError, InputError, Material
+from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual
+from yade_fe2.gem_law import GemLaw
+
+
+def hex_moduli(kn, kt, thickness):
+    """Plane moduli of a hexagonal lattice of touching equal disks (affine, no prestress):
+    λ = √3 (kn - kt) / (4t), μ = √3 (kn + kt) / (4t), independent of the disk size."""
+    lam = math.sqrt(3) * (kn - kt) / (4 * thickness)
+    mu = math.sqrt(3) * (kn + kt) / (4 * thickness)
+    return np.array([[lam + 2 * mu, lam, 0], [lam, lam + 2 * mu, 0], [0, 0, mu]])
+
+
+def bonded_hex(lattice, kn=5e4, kt=3.5e4, cohesion=1.0):
+    cell = lattice("hex", 4, 4, 0.2e-3, fn=0.0, material=Material(kn=kn, kt=kt, cohesion=cohesion))
+    cell.contacts.bonded[:] = True
+    return cell
+
+
+def fd_tangent(gem, de, h, mask=(False, False, False), target=None):
+    """Central finite differences of the solver's own stress, each a fresh solve."""
+    C = np.zeros((3, 3))
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        C[:, k] = (gem.copy().trial(de + e, mask, target).stress
+                   - gem.copy().trial(de - e, mask, target).stress) / (2 * h)
+    return C
+
+
+@pytest.fixture(scope="module")
+def packed60():
+    from yade_fe2.packing import pack_cell
+
+    return pack_cell(60, seed=3)
+
+
+@pytest.fixture(scope="module")
+def sheared(packed60):
+    """The 60-grain cell equilibrated at 0.2 MPa, then 1.5 % drained biaxial compression."""
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    for _ in range(6):
+        gem.step([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
+    return gem
+
+
+@pytest.mark.parametrize("kn,kt", [(5e4, 3.5e4), (5e4, 5e4), (1e5, 1e4)])
+def test_hex_lattice_tangent_equals_closed_form(lattice, kn, kt):
+    gem = GemCell(bonded_hex(lattice, kn, kt))
+    result = gem.trial(np.zeros(3))
+    C = hex_moduli(kn, kt, 1e-3)
+    assert np.abs(result.tangent - C).max() < 1e-9 * C.max()
+    assert result.iterations == 0
+
+
+def test_hex_lattice_affine_response_is_exact(lattice):
+    """Uniform strain of a Bravais lattice stays affine: stress = C ε to first order."""
+    gem = GemCell(bonded_hex(lattice))
+    de = np.array([2e-7, -1e-7, 3e-7])
+    result = gem.trial(de)
+    C = hex_moduli(5e4, 3.5e4, 1e-3)
+    assert np.allclose(result.stress, C @ de, rtol=2e-6, atol=1e-9 * C.max() * 3e-7)
+    assert np.abs(result.strain_increment - de).max() == 0
+
+
+def test_tangent_matches_finite_differences_in_stick(packed60):
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    de = np.array([0.0, -2e-6, 0.0])
+    result = gem.copy().trial(de)
+    assert result.n_sliding == 0
+    C_fd = fd_tangent(gem, de, 1e-9)
+    assert np.abs(result.tangent - C_fd).max() < 1e-5 * np.abs(C_fd).max()
+
+
+def test_tangent_matches_finite_differences_with_sliding(sheared):
+    de = np.array([0.0, -1e-4, 0.0])
+    result = sheared.copy().trial(de)
+    assert result.n_sliding > 0
+    C_fd = fd_tangent(sheared, de, 1e-9)
+    assert np.abs(result.tangent - C_fd).max() < 1e-4 * np.abs(C_fd).max()
+    # The peer's affine estimate (1/V) Σ (kn nl⊗nl + kt tl⊗tl) is far off: non-affine
+    # relaxation and sliding matter.
+    cell = sheared.cell()
+    l = cell.branch_vectors()
+    n = l / np.linalg.norm(l, axis=1)[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    voigt = lambda a, b: np.column_stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], 0.5 * (a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0])])
+    m = cell.material
+    C_affine = (m.kn * voigt(n, l).T @ voigt(n, l) + m.kt * voigt(t, l).T @ voigt(t, l)) / cell.volume
+    assert abs(C_affine[1, 1] - C_fd[1, 1]) > 0.3 * abs(C_fd[1, 1])
+
+
+def test_drained_biaxial_holds_lateral_stress_and_contact_limits(sheared):
+    stress = sheared.stress
+    assert abs(stress[0] + 2e5) < 1e-7 * 2e5
+    assert abs(stress[2]) < 1e-7 * 2e5
+    assert stress[1] < -2.5e5  # the axial stress rose above the confining stress
+    cell = sheared.cell()
+    c = cell.contacts
+    assert np.all(c.fn < 0)
+    assert np.all(np.abs(c.ft) <= cell.material.tan_phi * np.abs(c.fn) * (1 + 1e-12))
+    assert np.any(np.abs(c.ft) >= cell.material.tan_phi * np.abs(c.fn) * (1 - 1e-12))
+    assert equilibrium_residual(cell) < 1e-7
+
+
+def test_stress_is_the_love_weber_average_and_symmetric(sheared):
+    """Σ = (1/V) Σ f ⊗ l; its skew part is what moment balance of every grain leaves of it,
+    -(1/V) Σ δ ft with δ the overlaps (branch length = r_i + r_j - δ): O(δ/d), tiny."""
+    cell = sheared.cell()
+    l = cell.branch_vectors()
+    d = np.linalg.norm(l, axis=1)
+    n = l / d[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    c = cell.contacts
+    f = c.fn[:, None] * n + c.ft[:, None] * t
+    sigma = np.einsum("ci,cj->ij", f, l) / cell.volume
+    overlap = cell.radii[c.i] + cell.radii[c.j] - d
+    skew = sigma[1, 0] - sigma[0, 1]
+    assert abs(skew - (-np.sum(overlap * c.ft) / cell.volume)) < 1e-9 * abs(sigma).max()
+    assert abs(skew) < 1e-3 * abs(sigma).max()
+    symmetric = [sigma[0, 0], sigma[1, 1], 0.5 * (sigma[0, 1] + sigma[1, 0])]
+    assert np.allclose(symmetric, sheared.stress, rtol=1e-10, atol=1e-6)
+
+
+def test_pickled_cell_continues_bit_for_bit(sheared):
+    a = sheared.copy()
+    b = pickle.loads(pickle.dumps(sheared))
+    for _ in range(2):
+        ra = a.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
+        rb = b.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
+        assert np.array_equal(ra.stress, rb.stress)
+        assert np.array_equal(ra.tangent, rb.tangent)
+    assert np.array_equal(a.cell().centres, b.cell().centres)
+
+
+def test_trial_restarts_from_committed_state(sheared):
+    gem = sheared.copy()
+    first = gem.trial([0, -5e-4, 0]).stress
+    gem.trial([0, 5e-4, 0])
+    again = gem.trial([0, -5e-4, 0]).stress
+    assert np.array_equal(first, again)
+    assert np.array_equal(gem.stress, sheared.stress)
+
+
+def test_consolidation_reaches_pressure(packed60):
+    law = GemLaw.consolidated(packed60, 4e5)
+    assert np.allclose(law.stress, [-4e5, -4e5, 0], rtol=0, atol=4e5 * 1e-8)
+    fields = law.fields()
+    assert 0.1 < fields["void_ratio"] < 0.3 and fields["coordination"] > 3
+
+
+def test_cohesive_bonds_hold_in_tension_then_break_for_good(lattice):
+    kn, r = 5e4, 0.2e-3
+    c = 0.05  # N
+    gem = GemCell(bonded_hex(lattice, cohesion=c))
+    # stretching by eps opens the horizontal contacts by 2r*eps: tension kn*2r*eps
+    eps_hold = 0.5 * c / (kn * 2 * r)
+    held = gem.copy().trial([eps_hold, 0, 0])
+    assert held.stress[0] > 0 and held.n_contacts == len(gem.cell().contacts)
+    gem.step([4 * c / (kn * 2 * r), 0, 0])
+    assert not gem.cell().contacts.bonded.any() if len(gem.cell().contacts) else True
+    back = gem.step([-4 * c / (kn * 2 * r), 0, 0])
+    assert back.stress[0] <= 1e-6  # no tension is carried once the bonds are broken
+
+
+def test_bad_options_and_inputs_are_refused(lattice):
+    with pytest.raises(InputError, match="tolerance"):
+        SolverOptions(tol=0)
+    with pytest.raises(InputError, match="margin"):
+        SolverOptions(margin=-1)
+    gem = GemCell(bonded_hex(lattice))
+    with pytest.raises(InputError, match="finite"):
+        gem.trial([np.nan, 0, 0])
+    with pytest.raises(InputError, match="sigma3"):
+        GemLaw.consolidated(bonded_hex(lattice), -1.0)
+
+
+def test_unconverged_step_raises_with_state(packed60):
+    gem = GemCell(packed60, SolverOptions(max_iter=1, max_cuts=0, tol=1e-12))
+    with pytest.raises(ConvergenceError) as info:
+        gem.step([0, -2e-2, 0], (True, False, True), [-2e5, 0, 0])
+    assert info.value.state.n_grains == 60 and info.value.residual > 1e-12
