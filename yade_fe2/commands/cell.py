@@ -1,0 +1,162 @@
+"""``yade-fe2 cell``: element tests of one periodic cell by GEM (quasi-static).
+
+Examples::
+
+    yade-fe2 cell biaxial --cell cell.npz --axial-strain 0.10 --steps 100 --out gem --json
+    yade-fe2 cell consolidate --cell cell.npz --pressure 3e5 --save-cell cell300.npz
+    yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
+
+Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
+``yade-fe2 dem biaxial``), ``.png``, ``.json`` and the checkpoint ``.ckpt`` (``--resume``
+continues a stopped run). Progress goes to standard error; ``--json`` prints the summary
+(initial Young's modulus and Poisson's ratio, peak stress ratio, friction angle at the peak,
+wall time, iterations, ...) as the last line of standard output.
+"""
+import math
+import os
+import sys
+
+from ..cli import add_json_flag
+from ..errors import InputError
+
+
+def _common(p, steps_default):
+    p.add_argument("--cell", required=True, help="cell file (.npz, from yade-fe2 pack)")
+    p.add_argument("--steps", type=int, default=steps_default,
+                   help="number of GEM steps" + (f" (default {steps_default})" if steps_default else
+                                                 " (default: one per 25 %% change of pressure)"))
+    p.add_argument("--tol", type=float, default=1e-8, help="equilibrium tolerance of GEM (default 1e-8)")
+    p.add_argument("--max-cuts", type=int, default=None,
+                   help="halvings of a failing step before giving up (default: the solver's, 8)")
+    p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress on standard error")
+    add_json_flag(p)
+
+
+def add_parser(sub):
+    p = sub.add_parser("cell", help="element tests of a cell by GEM (biaxial, consolidate, shear)",
+                       description="Element tests of a periodic cell solved to static equilibrium by GEM.")
+    csub = p.add_subparsers(dest="cell_command", required=True, metavar="TEST")
+    b = csub.add_parser("biaxial", help="drained biaxial test: σxx held, εyy driven compressive, σxy = 0",
+                        description="Drained biaxial test by GEM: isotropic consolidation to σ3, then εyy "
+                        "driven compressive with σxx = -σ3 and σxy = 0 held.")
+    _common(b, 100)
+    b.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
+    b.add_argument("--lateral-stress", type=float, default=None, metavar="PA",
+                   help="confining stress σ3 [Pa], compression positive (default: the cell's -σxx)")
+    b.set_defaults(run=run_biaxial)
+    c = csub.add_parser("consolidate", help="isotropic consolidation to a pressure (stress-controlled)",
+                        description="Isotropic consolidation of a cell by GEM to σ = (-p, -p, 0).")
+    _common(c, None)
+    c.add_argument("--pressure", type=float, required=True, metavar="PA",
+                   help="isotropic pressure p [Pa], compression positive")
+    c.add_argument("--save-cell", default=None, metavar="OUT.npz", help="save the consolidated cell")
+    c.set_defaults(run=run_consolidate)
+    s = csub.add_parser("shear", help="simple shear: γxy driven, εxx = 0, εyy = 0 or σyy held",
+                        description="Simple shear by GEM: γxy driven with εxx = 0, and εyy = 0 (constant "
+                        "volume) or σyy held at -normal_stress.")
+    _common(s, 100)
+    s.add_argument("--gamma", type=float, default=0.10, help="final engineering shear strain γxy (default 0.10)")
+    s.add_argument("--normal-stress", type=float, default=None, metavar="PA",
+                   help="σn [Pa] held on yy, compression positive (default: constant volume)")
+    s.set_defaults(run=run_shear)
+
+
+def _setup(args):
+    from ..cell import Cell
+    from ..gem import SolverOptions
+
+    for name in ("lateral_stress", "pressure", "normal_stress"):
+        v = getattr(args, name, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"--{name.replace('_', '-')} must be a positive stress [Pa] (compression positive), got {v!r}")
+    if args.steps is not None and args.steps < 1:
+        raise InputError(f"--steps must be a positive integer, got {args.steps}")
+    if not (0 < args.tol < 1):
+        raise InputError(f"--tol must be in (0, 1), got {args.tol!r}")
+    if args.max_cuts is not None and args.max_cuts < 0:
+        raise InputError(f"--max-cuts must be >= 0, got {args.max_cuts}")
+    cell = Cell.load(args.cell)
+    kw = {"tol": args.tol}
+    if args.max_cuts is not None:
+        kw["max_cuts"] = args.max_cuts
+    return cell, SolverOptions(**kw)
+
+
+def _progress(args, label):
+    if args.quiet:
+        return None
+
+    def show(row):
+        print(f"[{label}] step {row['step']}/{row['total_steps']}  exx {row['exx']:+.3e} eyy {row['eyy']:+.3e} "
+              f"gxy {row['gxy']:+.3e}  σ1/σ3 {row['stress_ratio']:.4f}  p {row['p']:.5g} Pa  "
+              f"it {int(row['iterations'])} damped {row['damped_iterations']} sub {row['substeps']}  "
+              f"{row['step_time']:.3f} s", file=sys.stderr, flush=True)
+
+    return show
+
+
+def _report(summary, files):
+    return dict({k: v for k, v in summary.items() if k != "initial_tangent"}, **{k: os.path.abspath(v) for k, v in files.items()})
+
+
+def run_biaxial(args):
+    from .. import elementtests
+
+    if not (math.isfinite(args.axial_strain) and args.axial_strain > 0):
+        raise InputError(f"--axial-strain must be > 0 (compressive), got {args.axial_strain!r}")
+    cell, options = _setup(args)
+    res = elementtests.biaxial(cell, args.axial_strain, args.steps, args.lateral_stress, options, args.out,
+                               _progress(args, "gem biaxial"), args.resume)
+    s = res["summary"]
+    if not args.json:
+        print(f"GEM biaxial of {s['n_grains']} grains to {args.axial_strain:g} axial strain in {s['steps']} steps: "
+              f"{s['wall_time']:.1f} s, {s['iterations']} Newton + {s['damped_iterations']} relaxation iterations")
+        print(f"  E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.3f} (initial tangent: {s['young_tangent'] / 1e6:.4g} MPa, "
+              f"{s['poisson_tangent']:.3f}), peak σ1/σ3 = {s['peak_stress_ratio']:.3f} (φ = {s['peak_friction_deg']:.1f}°) "
+              f"at {100 * s['peak_axial_strain']:.2f} %  -> {res['files']['csv']}")
+    return _report(s, res["files"])
+
+
+def run_consolidate(args):
+    from .. import elementtests
+
+    cell, options = _setup(args)
+    if args.save_cell:
+        folder = os.path.dirname(os.path.abspath(args.save_cell))
+        if not os.path.isdir(folder):
+            raise InputError(f"cannot write {args.save_cell!r}: folder {folder!r} does not exist")
+    res = elementtests.consolidate(cell, args.pressure, args.steps, options, args.out,
+                                   _progress(args, "gem consolidate"), args.resume)
+    s = res["summary"]
+    out = _report(s, res["files"])
+    if args.save_cell:
+        path = args.save_cell if args.save_cell.endswith(".npz") else args.save_cell + ".npz"
+        c = res["gem"].cell()
+        c.provenance = dict(c.provenance, consolidated={"by": "yade_fe2.elementtests.consolidate",
+                                                        "pressure": args.pressure, "tol": args.tol})
+        c.save(path)
+        out["saved_cell"] = os.path.abspath(path)
+    if not args.json:
+        print(f"GEM consolidation of {s['n_grains']} grains to p = {args.pressure:.6g} Pa in {s['steps']} steps: "
+              f"p = {s['final_p']:.8g} Pa, εv = {100 * s['final_ev']:.4f} %, e = {s['final_void_ratio']:.4f}, "
+              f"{s['wall_time']:.1f} s" + (f"  -> {out['saved_cell']}" if args.save_cell else ""))
+    return out
+
+
+def run_shear(args):
+    from .. import elementtests
+
+    if not (math.isfinite(args.gamma) and args.gamma > 0):
+        raise InputError(f"--gamma must be > 0, got {args.gamma!r}")
+    cell, options = _setup(args)
+    res = elementtests.shear(cell, args.gamma, args.steps, args.normal_stress, options, args.out,
+                             _progress(args, "gem shear"), args.resume)
+    s = res["summary"]
+    if not args.json:
+        print(f"GEM simple shear of {s['n_grains']} grains to γ = {args.gamma:g} in {s['steps']} steps: "
+              f"{s['wall_time']:.1f} s, {s['iterations']} Newton + {s['damped_iterations']} relaxation iterations")
+        print(f"  G = {s['shear_modulus'] / 1e6:.4g} MPa, peak |τ|/σn = {s['peak_shear_ratio']:.3f} "
+              f"({s['peak_shear_friction_deg']:.1f}°), peak σ1/σ3 = {s['peak_stress_ratio']:.3f}  -> {res['files']['csv']}")
+    return _report(s, res["files"])

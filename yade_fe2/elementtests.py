@@ -1,0 +1,663 @@
+"""Element tests of one periodic cell solved by GEM (quasi-static, :mod:`yade_fe2.gem`).
+
+- :func:`biaxial`: drained biaxial compression, ``ε_yy`` driven compressive, ``σ_xx`` held at
+  ``-σ3`` and ``σ_xy`` at 0 (mixed control of :meth:`GemCell.step`), from the isotropic state σ3.
+- :func:`consolidate`: isotropic consolidation (every stress component driven) to a pressure.
+- :func:`shear`: simple shear, ``γ_xy`` driven with ``ε_xx = 0`` and either ``ε_yy = 0``
+  (constant volume) or ``σ_yy`` held at ``-normal_stress``.
+
+Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
+:func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
+folder ``out``, and returns ``{"curve", "summary", "steps", "files", "gem"}``: ``steps`` is the
+per-step solver log (iterations, damped relaxation iterations, substeps, candidate refreshes,
+wall time of the step), ``gem`` the final :class:`~yade_fe2.gem.GemCell`.
+
+Rows: row 0 is the converged start of the test (after the consolidation to σ3 that precedes a
+biaxial or shear test, which is not part of the curve); strains are relative to it; ``ev`` is
+``1 - A/A0`` of the cell area; ``iterations`` and ``residual`` are the Newton iterations and the
+final relative unbalanced force of the step; ``wall_time`` the time since the test started
+(accumulated over resumed runs). Only converged states are written.
+
+Strain schedule: the first steps are small (``initial_steps`` steps up to ``fit_strain``, the
+window of the initial modulus fit of :func:`yade_fe2.curves.biaxial_summary`), the rest uniform,
+so that the initial Young's modulus and Poisson's ratio come from the curve as for DEM. The
+summary also gives them from the exact condensed tangent of the initial state
+(``young_tangent``, ``poisson_tangent``): the purely elastic response with every contact
+sticking, an upper bound of the fitted secant values.
+
+Checkpoints: with ``out`` given, after every step the :class:`GemCell` (pickled: bitwise-exact
+continuation) and the curve so far are written atomically to ``<out>/gem_<test>.ckpt``
+(temporary file + :func:`os.replace`); ``resume=True`` rewrites the CSV from the checkpoint and
+continues, giving the same rows as an uninterrupted run (wall times aside). A step that does not
+converge stops the test: the CSV, PNG and checkpoint hold the converged steps and
+:class:`~yade_fe2.errors.ConvergenceError` is raised saying at which step and strain; its
+``result`` attribute is the partial result.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import pickle
+import time
+
+import numpy as np
+
+from . import curves, structure
+from .cell import Cell
+from .errors import ConvergenceError, InputError
+from .gem import GemCell, SolverOptions
+
+__all__ = ["biaxial", "consolidate", "shear", "strain_schedule", "drained_tangent", "CHECKPOINT_VERSION"]
+
+#: Version of the checkpoint layout; a checkpoint of another version is refused.
+CHECKPOINT_VERSION = 1
+#: A consolidation step changes the pressure by at most this factor.
+CONSOLIDATION_RATIO = 1.25
+
+
+# -- helpers --------------------------------------------------------------------------------------
+def strain_schedule(total, steps, initial_steps=5, fit_strain=2.5e-4):
+    """Cumulative strains ``(steps + 1,)`` from 0 to ``total`` at which a test's steps end.
+
+    ``n1 = min(initial_steps, steps // 2)`` equal steps up to ``e1 = min(fit_strain, total n1/steps)``
+    (just inside the initial-modulus window), then equal steps to ``total``.
+    """
+    n1 = min(int(initial_steps), steps // 2)
+    e1 = min(fit_strain * (1.0 - 1e-6), total * n1 / steps) if n1 else 0.0
+    first = np.linspace(0.0, e1, n1 + 1)
+    rest = np.linspace(e1, total, steps - n1 + 1)[1:]
+    out = np.concatenate([first, rest])
+    out[-1] = total
+    return out
+
+
+def drained_tangent(C, driven, held):
+    """Response to a unit increment of strain component ``driven`` with the stress components
+    ``held`` (indices) constant and the others' strains zero, from a Voigt tangent ``C``.
+
+    Returns ``(dstrain (3,), dstress (3,))``.
+    """
+    C = np.asarray(C, float)
+    held = list(held)
+    de = np.zeros(3)
+    de[driven] = 1.0
+    if held:
+        A = C[np.ix_(held, held)]
+        de[held] = np.linalg.solve(A, -C[held, driven])
+    return de, C @ de
+
+
+def _fingerprint(cell):
+    h = hashlib.sha1()
+    for a in (cell.hsize, cell.centres, cell.radii, cell.rotations, cell.contacts.fn, cell.contacts.ft,
+              cell.contacts.i, cell.contacts.j, cell.strain):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(json.dumps([cell.material.kn, cell.material.kt, cell.material.friction_deg,
+                         cell.material.cohesion, cell.material.thickness]).encode())
+    return h.hexdigest()
+
+
+def _options_dict(options):
+    return {k: getattr(options, k) for k in ("tol", "max_iter", "max_cuts", "margin", "regularization")}
+
+
+def _check_steps(steps, what="steps"):
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise InputError(f"{what} must be a positive integer, got {steps!r}")
+
+
+def _check_cell(cell):
+    if not isinstance(cell, Cell):
+        raise InputError(f"cell must be a yade_fe2.cell.Cell, got {type(cell).__name__}")
+    if cell.n_grains == 0 or len(cell.contacts) == 0:
+        raise InputError("the cell has no contacts: pack it first (yade-fe2 pack)")
+
+
+def _check_positive(name, value, unit="Pa"):
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (
+            math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive number [{unit}] (compression positive), got {value!r}")
+
+
+def _atomic_pickle(obj, path):
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_csv(rows, path):
+    tmp = f"{path}.tmp"
+    w = curves.CurveWriter(tmp)
+    try:
+        for r in rows:
+            w.write(r)
+    finally:
+        w.close()
+    os.replace(tmp, path)
+
+
+def _row(k, gem, cell, strain0, area0, result, wall):
+    strain = gem.strain - strain0
+    stress = gem.stress
+    row = {"step": k, "exx": strain[0], "eyy": strain[1], "gxy": strain[2],
+           "sxx": stress[0], "syy": stress[1], "sxy": stress[2]}
+    row.update(curves.derived(strain, stress, cell.area / area0))
+    row.update({
+        "coordination": structure.coordination(cell),
+        "sliding_fraction": structure.sliding_fraction(cell),
+        "void_ratio": structure.void_ratio(cell),
+        "iterations": result.iterations if result is not None else 0,
+        "residual": result.residual if result is not None else 0.0,
+        "wall_time": wall,
+    })
+    return {n: (int(row[n]) if n == "step" else float(row[n])) for n in curves.NAMES}
+
+
+def _log(result, dt):
+    return {"iterations": int(result.iterations), "damped_iterations": int(result.damped_iterations),
+            "substeps": int(result.substeps), "refreshes": int(result.refreshes),
+            "residual": float(result.residual), "n_contacts": int(result.n_contacts),
+            "n_sliding": int(result.n_sliding), "time": float(dt)}
+
+
+def _consolidation(gem, target, n_steps, what):
+    """Stress-driven steps (every component) from the committed stress to ``target``; returns the
+    step logs."""
+    start = gem.stress
+    target = np.asarray(target, float)
+    if n_steps is None:
+        p0 = max(-0.5 * (start[0] + start[1]), 1e-300)
+        p1 = max(-0.5 * (target[0] + target[1]), 1e-300)
+        n_steps = max(1, math.ceil(abs(math.log(p1 / p0)) / math.log(CONSOLIDATION_RATIO) - 1e-9))
+    logs = []
+    for k in range(1, n_steps + 1):
+        t0 = time.perf_counter()
+        goal = start + (target - start) * (k / n_steps)
+        try:
+            r = gem.step(np.zeros(3), (True, True, True), goal)
+        except ConvergenceError as exc:
+            raise ConvergenceError(
+                f"GEM {what}: consolidation step {k} of {n_steps} (to p = {-0.5 * (goal[0] + goal[1]):.6g} Pa) "
+                f"did not converge: {exc}", residual=exc.residual, state=exc.state) from exc
+        logs.append(_log(r, time.perf_counter() - t0))
+    return logs
+
+
+# -- the generic stepping loop --------------------------------------------------------------------
+class _Test:
+    """Runs the steps of one element test with checkpoints; subclasses define the control."""
+
+    name = ""
+    strain_label = ""
+
+    def __init__(self, cell, options, out, progress, resume, params):
+        _check_cell(cell)
+        if options is None:
+            options = SolverOptions()
+        elif isinstance(options, dict):
+            options = SolverOptions(**options)
+        if not isinstance(options, SolverOptions):
+            raise InputError("options must be a yade_fe2.gem.SolverOptions (or a dict of its fields)")
+        if resume and not out:
+            raise InputError("resume=True needs the output folder 'out' of the stopped run")
+        self.cell, self.options, self.out, self.progress = cell, options, out, progress
+        self.params = dict(params, test=self.name, options=_options_dict(options), cell=_fingerprint(cell))
+        self.files = {}
+        if out:
+            try:
+                os.makedirs(out, exist_ok=True)
+            except OSError as exc:
+                raise InputError(f"cannot create the output folder {out!r}: {exc}") from exc
+            base = os.path.join(out, f"gem_{self.name}")
+            self.files = {"csv": base + ".csv", "png": base + ".png", "json": base + ".json",
+                          "checkpoint": base + ".ckpt"}
+        self.resume = resume
+
+    # subclass interface
+    def prepare(self, gem):
+        """Bring the fresh GemCell to the start of the test; returns the step logs."""
+        return []
+
+    def control(self, k, st):
+        """``(de, mask, target)`` of step k (1-based) given the run state ``st``."""
+        raise NotImplementedError
+
+    def describe(self, k):
+        """Where step k goes, for error messages."""
+        raise NotImplementedError
+
+    def summarize(self, curve, st):
+        raise NotImplementedError
+
+    def plot(self, curve, path):
+        raise NotImplementedError
+
+    def after_step(self, k, result, st):
+        pass
+
+    # ---------------------------------------------------------------------------------------
+    def _start(self):
+        t0 = time.perf_counter()
+        gem = GemCell(self.cell, self.options)
+        prep = self.prepare(gem)
+        cell = gem.cell()
+        st = {"k": 0, "rows": [], "log": [], "prep": prep, "strain0": gem.strain, "area0": cell.area,
+              "initial_stress": gem.stress, "prev_de": None, "wall": 0.0, "done": False}
+        st["initial"] = self.initial_figures(gem)
+        st["wall"] = time.perf_counter() - t0
+        row = _row(0, gem, cell, st["strain0"], st["area0"], None, st["wall"])
+        row["iterations"] = sum(p["iterations"] for p in prep)
+        row["residual"] = prep[-1]["residual"] if prep else 0.0
+        st["rows"].append(row)
+        return gem, st
+
+    def initial_figures(self, gem):
+        return {}
+
+    def _checkpoint(self, gem, st):
+        if self.files:
+            _atomic_pickle({"version": CHECKPOINT_VERSION, "params": self.params, "gem": gem, "state": st},
+                           self.files["checkpoint"])
+
+    def _load(self):
+        path = self.files["checkpoint"]
+        if not os.path.exists(path):
+            return None
+        try:
+            with open(path, "rb") as f:
+                ck = pickle.load(f)
+        except Exception as exc:
+            raise InputError(f"cannot read the checkpoint {path!r}: {exc}; delete it to start afresh") from exc
+        if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
+            raise InputError(f"{path!r} is not a checkpoint of this version of yade-fe2; delete it to start afresh")
+        if ck["params"] != self.params:
+            diff = sorted(k for k in set(ck["params"]) | set(self.params)
+                          if ck["params"].get(k) != self.params.get(k))
+            raise InputError(
+                f"the checkpoint {path!r} belongs to another run (different {', '.join(diff)}): resume with the "
+                "same cell and parameters, or run without resume to start afresh")
+        return ck["gem"], ck["state"]
+
+    def run(self):
+        loaded = self._load() if self.resume else None
+        resumed = loaded is not None
+        if resumed:
+            gem, st = loaded
+        else:
+            gem, st = self._start()
+            self._checkpoint(gem, st)
+        if self.files:
+            _atomic_csv(st["rows"], self.files["csv"])
+        writer = curves.CurveWriter(self.files["csv"], append=True) if self.files else None
+        if self.progress and not resumed:
+            self.progress(dict(st["rows"][0], total_steps=self.steps, damped_iterations=0, substeps=0,
+                               refreshes=0, step_time=st["wall"]))
+        error = None
+        try:
+            while st["k"] < self.steps:
+                k = st["k"] + 1
+                de, mask, target = self.control(k, st)
+                t0 = time.perf_counter()
+                try:
+                    result = gem.step(de, mask, target)
+                except ConvergenceError as exc:
+                    st["wall"] += time.perf_counter() - t0
+                    where = self.describe(k)
+                    error = ConvergenceError(
+                        f"GEM {self.name} test stopped at step {k} of {self.steps} ({where}): {exc}. "
+                        f"The {st['k'] + 1} converged rows are kept"
+                        + (f" in {self.files['csv']}; the checkpoint {self.files['checkpoint']} resumes "
+                           f"from step {st['k']}" if self.files else ""),
+                        residual=exc.residual, state=exc.state)
+                    error.step, error.where = k, where
+                    break
+                dt = time.perf_counter() - t0
+                st["wall"] += dt
+                st["prev_de"] = result.strain_increment.copy()
+                cell = gem.cell()
+                row = _row(k, gem, cell, st["strain0"], st["area0"], result, st["wall"])
+                st["rows"].append(row)
+                log = _log(result, dt)
+                st["log"].append(log)
+                st["k"] = k
+                self.after_step(k, result, st)
+                self._checkpoint(gem, st)
+                if writer:
+                    writer.write(row)
+                if self.progress:
+                    self.progress(dict(row, total_steps=self.steps, damped_iterations=log["damped_iterations"],
+                                       substeps=log["substeps"], refreshes=log["refreshes"], step_time=dt))
+        finally:
+            if writer:
+                writer.close()
+        out = self._finish(gem, st, resumed, error)
+        if error is not None:
+            error.result = out
+            raise error
+        return out
+
+    def _finish(self, gem, st, resumed, error):
+        curve = {n: np.array([r[n] for r in st["rows"]], float) for n in curves.NAMES}
+        summary = self.summarize(curve, st) if len(st["rows"]) >= 2 else {}
+        log = st["log"]
+        it = np.array([l["iterations"] for l in log], int)
+        damped = np.array([l["damped_iterations"] for l in log], int)
+        times = np.array([l["time"] for l in log], float)
+        summary.update(st["initial"])
+        summary.update({
+            "test": self.name, "n_grains": int(gem.n_grains), "tol": self.options.tol,
+            "steps": int(self.steps), "steps_done": int(st["k"]), "completed": error is None,
+            "wall_time": float(st["wall"]),
+            "iterations": int(it.sum()), "damped_iterations": int(damped.sum()),
+            "iterations_per_step": float(it.mean()) if len(it) else 0.0,
+            "max_iterations": int(it.max()) if len(it) else 0,
+            "damped_steps": int(np.count_nonzero(damped)),
+            "substeps": int(sum(l["substeps"] for l in log)),
+            "refreshes": int(sum(l["refreshes"] for l in log)),
+            "max_residual": float(max((l["residual"] for l in log), default=0.0)),
+            "time_per_step": float(times.mean()) if len(times) else 0.0,
+            "max_step_time": float(times.max()) if len(times) else 0.0,
+            "preparation_steps": len(st["prep"]),
+            "preparation_iterations": int(sum(p["iterations"] for p in st["prep"])),
+            "resumed": bool(resumed),
+        })
+        if error is not None:
+            summary["failed_step"] = int(error.step)
+            summary["failure"] = str(error)
+        if self.files:
+            if len(st["rows"]) >= 2:
+                self.plot(curve, self.files["png"])
+            else:
+                self.files.pop("png")
+            summary.update({k: os.path.abspath(v) for k, v in self.files.items()})
+            with open(self.files["json"], "w") as f:
+                json.dump(summary, f, indent=1, default=float)
+        return {"curve": curve, "summary": summary, "steps": log, "files": dict(self.files), "gem": gem}
+
+
+def _plot_two(x, y1, y2, xlabel, y1label, y2label, path, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    ax1.plot(x, y1, ".-", lw=1.2, ms=3)
+    ax1.set_ylabel(y1label)
+    ax1.grid(alpha=0.3)
+    ax2.plot(x, y2, ".-", lw=1.2, ms=3, color="C1")
+    ax2.set_ylabel(y2label)
+    ax2.set_xlabel(xlabel)
+    ax2.grid(alpha=0.3)
+    ax1.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# -- biaxial ----------------------------------------------------------------------------------------
+class _Biaxial(_Test):
+    name = "biaxial"
+
+    def __init__(self, cell, axial_strain, steps, lateral_stress, options, out, progress, resume,
+                 initial_steps, fit_strain):
+        _check_cell(cell)
+        if isinstance(axial_strain, bool) or not isinstance(axial_strain, (int, float, np.floating)) or not (
+                math.isfinite(axial_strain) and 0 < axial_strain <= 0.5):
+            raise InputError(f"axial_strain must be in (0, 0.5] (compressive, e.g. 0.1), got {axial_strain!r}")
+        _check_steps(steps)
+        _check_positive("lateral_stress", lateral_stress)
+        if lateral_stress is None:
+            lateral_stress = -float(structure.love_stress(cell)[0])
+            if not lateral_stress > 0:
+                raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
+        self.s3 = float(lateral_stress)
+        self.steps = int(steps)
+        self.fit_strain = float(fit_strain)
+        self.schedule = strain_schedule(float(axial_strain), self.steps, initial_steps, fit_strain)
+        super().__init__(cell, options, out, progress, resume,
+                         {"axial_strain": float(axial_strain), "steps": self.steps, "lateral_stress": self.s3,
+                          "initial_steps": int(initial_steps), "fit_strain": self.fit_strain})
+
+    def prepare(self, gem):
+        return _consolidation(gem, [-self.s3, -self.s3, 0.0], None, "biaxial test")
+
+    def initial_figures(self, gem):
+        C = gem.copy().trial(np.zeros(3)).tangent
+        de, ds = drained_tangent(C, 1, [0, 2])
+        e2, nu2 = ds[1], -de[0]
+        nu = nu2 / (1.0 + nu2)
+        return {"young_tangent": float(e2 * (1.0 - nu**2)), "poisson_tangent": float(nu),
+                "initial_tangent": C.tolist()}
+
+    def control(self, k, st):
+        deyy = -(self.schedule[k] - self.schedule[k - 1])
+        prev = st["prev_de"]
+        dexx = 0.0 if prev is None or prev[1] == 0 else prev[0] * deyy / prev[1]
+        return np.array([dexx, deyy, 0.0]), (True, False, True), np.array([-self.s3, 0.0, 0.0])
+
+    def describe(self, k):
+        return (f"axial strain {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} %, "
+                f"σ3 = {self.s3:.6g} Pa")
+
+    def summarize(self, curve, st):
+        s = curves.biaxial_summary(curve, fit_strain=self.fit_strain)
+        s.update({
+            "lateral_stress": self.s3,
+            "axial_strain": float(self.schedule[-1]),
+            "axial_strain_reached": float(-curve["eyy"][-1]),
+            "max_lateral_error": float(np.max(np.abs(curve["sxx"] + self.s3)) / self.s3),
+            "max_shear_error": float(np.max(np.abs(curve["sxy"])) / self.s3),
+        })
+        return s
+
+    def plot(self, curve, path):
+        _plot_two(-100.0 * curve["eyy"], curve["stress_ratio"], 100.0 * curve["ev"], "axial strain -εyy [%]",
+                  "stress ratio σ1/σ3", "volumetric strain εv = 1 - A/A0 [%]", path,
+                  f"GEM drained biaxial, {self.cell.n_grains} grains, σ3 = {self.s3 / 1e6:.4g} MPa")
+
+
+def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None, out=None, progress=None,
+            resume=False, *, initial_steps=5, fit_strain=2.5e-4):
+    """Drained biaxial test of ``cell`` by GEM.
+
+    The cell is first consolidated isotropically to ``σ = (-σ3, -σ3, 0)`` (stress-controlled GEM
+    steps, not part of the curve); then ``ε_yy`` is driven compressive in ``steps`` steps (see
+    :func:`strain_schedule`) with ``σ_xx = -σ3`` and ``σ_xy = 0`` held.
+
+    Parameters
+    ----------
+    cell : Cell
+        A packed cell (e.g. :func:`yade_fe2.packing.pack_cell`); not modified.
+    axial_strain : float
+        Final compressive axial strain ``-ε_yy``, in (0, 0.5].
+    steps : int
+        Number of GEM steps (>= 1).
+    lateral_stress : float, optional
+        σ3 [Pa], compression positive; default the cell's ``-σ_xx``.
+    options : SolverOptions or dict, optional
+    out : str, optional
+        Output folder: ``gem_biaxial.csv``, ``.png``, ``.json`` and the checkpoint ``.ckpt``.
+    progress : callable, optional
+        Called with each row dict (plus ``total_steps``, ``damped_iterations``, ``substeps``,
+        ``refreshes``, ``step_time``).
+    resume : bool
+        Continue from the checkpoint in ``out`` (a fresh start if there is none).
+    initial_steps, fit_strain :
+        Small steps at the start and the strain window of the initial modulus fit.
+
+    Returns
+    -------
+    dict
+        ``curve``, ``summary`` (:func:`yade_fe2.curves.biaxial_summary` figures: ``young``,
+        ``poisson``, ``peak_stress_ratio``, ``peak_friction_deg``, ... plus ``young_tangent``,
+        ``poisson_tangent`` from the initial tangent, ``max_lateral_error``, ``wall_time``,
+        ``iterations``, ``damped_iterations``, ...), ``steps`` (per-step log), ``files``, ``gem``.
+
+    Raises
+    ------
+    InputError
+        Invalid parameters, or a checkpoint of another run.
+    ConvergenceError
+        A step did not converge (attribute ``result``: the partial result).
+    """
+    return _Biaxial(cell, axial_strain, steps, lateral_stress, options, out, progress, resume,
+                    initial_steps, fit_strain).run()
+
+
+# -- consolidation ----------------------------------------------------------------------------------
+class _Consolidate(_Test):
+    name = "consolidate"
+
+    def __init__(self, cell, pressure, steps, options, out, progress, resume):
+        _check_cell(cell)
+        if pressure is None:
+            raise InputError("pressure must be given [Pa], compression positive")
+        _check_positive("pressure", pressure)
+        self.pressure = float(pressure)
+        if steps is not None:
+            _check_steps(steps)
+        else:
+            p0 = -0.5 * float(np.sum(structure.love_stress(cell)[:2]))
+            if not p0 > 0:
+                raise InputError("the cell is not in compression: give steps explicitly")
+            steps = max(1, math.ceil(abs(math.log(self.pressure / p0)) / math.log(CONSOLIDATION_RATIO) - 1e-9))
+        self.steps = int(steps)
+        super().__init__(cell, options, out, progress, resume, {"pressure": self.pressure, "steps": self.steps})
+
+    def prepare(self, gem):
+        # equilibrium at the cell's own stress: the converged row 0
+        return _consolidation(gem, gem.stress, 1, "consolidation")
+
+    def control(self, k, st):
+        s0 = np.asarray(st["initial_stress"])
+        goal = s0 + (np.array([-self.pressure, -self.pressure, 0.0]) - s0) * (k / self.steps)
+        return np.zeros(3), (True, True, True), goal
+
+    def describe(self, k):
+        return f"to the isotropic pressure {self.pressure:.6g} Pa, step {k} of {self.steps} of the ramp"
+
+    def summarize(self, curve, st):
+        p = curve["p"]
+        ev = curve["ev"]
+        bulk = float((p[-1] - p[0]) / (ev[-1] - ev[0])) if ev[-1] != ev[0] else math.nan
+        return {"pressure": self.pressure, "final_p": float(p[-1]), "final_stress": [float(curve[n][-1])
+                for n in ("sxx", "syy", "sxy")],
+                "pressure_error": float(max(abs(curve["sxx"][-1] + self.pressure), abs(curve["syy"][-1] + self.pressure),
+                                            abs(curve["sxy"][-1])) / self.pressure),
+                "final_ev": float(ev[-1]), "secant_bulk_modulus": bulk,
+                "initial_void_ratio": float(curve["void_ratio"][0]), "final_void_ratio": float(curve["void_ratio"][-1]),
+                "final_coordination": float(curve["coordination"][-1])}
+
+    def plot(self, curve, path):
+        _plot_two(curve["p"] / 1e6, 100.0 * curve["ev"], curve["void_ratio"], "mean stress p [MPa]",
+                  "volumetric strain εv [%]", "void ratio e", path,
+                  f"GEM isotropic consolidation, {self.cell.n_grains} grains, to {self.pressure / 1e6:.4g} MPa")
+
+
+def consolidate(cell, pressure, steps=None, options=None, out=None, progress=None, resume=False):
+    """Isotropic consolidation of ``cell`` by GEM to ``σ = (-pressure, -pressure, 0)``.
+
+    Row 0 is the cell brought to GEM equilibrium at its own stress; ``steps`` stress-controlled
+    steps then ramp the stress linearly to the target (default: one step per 25 % change of p).
+    The result's ``gem.cell()`` is the consolidated cell (to save with :meth:`Cell.save`).
+    Parameters and return value as :func:`biaxial`; the summary has ``final_p``,
+    ``pressure_error``, ``final_ev``, ``secant_bulk_modulus``, void ratios and coordination.
+    """
+    return _Consolidate(cell, pressure, steps, options, out, progress, resume).run()
+
+
+# -- simple shear -----------------------------------------------------------------------------------
+class _Shear(_Test):
+    name = "shear"
+
+    def __init__(self, cell, gamma, steps, normal_stress, options, out, progress, resume, initial_steps,
+                 fit_strain):
+        _check_cell(cell)
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) or not (
+                math.isfinite(gamma) and 0 < gamma <= 1.0):
+            raise InputError(f"gamma (engineering shear strain) must be in (0, 1], got {gamma!r}")
+        _check_steps(steps)
+        _check_positive("normal_stress", normal_stress)
+        self.normal_stress = None if normal_stress is None else float(normal_stress)
+        if normal_stress is None:
+            p = -float(structure.love_stress(cell)[1])
+            if not p > 0:
+                raise InputError("the cell is not in compression (σ_yy >= 0): give normal_stress explicitly")
+        else:
+            p = self.normal_stress
+        self.p = p
+        self.steps = int(steps)
+        self.fit_strain = float(fit_strain)
+        self.schedule = strain_schedule(float(gamma), self.steps, initial_steps, fit_strain)
+        super().__init__(cell, options, out, progress, resume,
+                         {"gamma": float(gamma), "steps": self.steps, "normal_stress": self.normal_stress,
+                          "initial_steps": int(initial_steps), "fit_strain": self.fit_strain})
+
+    def prepare(self, gem):
+        return _consolidation(gem, [-self.p, -self.p, 0.0], None, "shear test")
+
+    def initial_figures(self, gem):
+        C = gem.copy().trial(np.zeros(3)).tangent
+        held = [1] if self.normal_stress is not None else []
+        de, ds = drained_tangent(C, 2, held)
+        return {"shear_modulus_tangent": float(ds[2]), "initial_tangent": C.tolist()}
+
+    def control(self, k, st):
+        dg = self.schedule[k] - self.schedule[k - 1]
+        if self.normal_stress is None:
+            return np.array([0.0, 0.0, dg]), (False, False, False), None
+        prev = st["prev_de"]
+        deyy = 0.0 if prev is None or prev[2] == 0 else prev[1] * dg / prev[2]
+        return np.array([0.0, deyy, dg]), (False, True, False), np.array([0.0, -self.normal_stress, 0.0])
+
+    def describe(self, k):
+        how = "constant volume" if self.normal_stress is None else f"σn = {self.normal_stress:.6g} Pa"
+        return f"shear strain γ {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} %, {how}"
+
+    def summarize(self, curve, st):
+        g = curve["gxy"] - curve["gxy"][0]
+        tau = curve["sxy"]
+        sn = -curve["syy"]
+        ratio = np.abs(tau) / sn
+        sel = np.abs(g) <= self.fit_strain
+        if sel.sum() < 2:
+            sel = np.arange(len(g)) < 2
+        G = float(np.polyfit(g[sel], tau[sel] - tau[0], 1)[0])
+        k = int(np.nanargmax(ratio))
+        kr = int(np.nanargmax(curve["stress_ratio"]))
+        r = float(curve["stress_ratio"][kr])
+        return {"shear_modulus": G, "peak_shear_ratio": float(ratio[k]), "peak_shear_strain": float(g[k]),
+                "peak_shear_friction_deg": math.degrees(math.atan(ratio[k])),
+                "peak_stress_ratio": r, "peak_friction_deg": math.degrees(math.asin((r - 1.0) / (r + 1.0))),
+                "normal_stress": self.normal_stress, "initial_pressure": self.p,
+                "gamma": float(self.schedule[-1]), "final_ev": float(curve["ev"][-1]),
+                "final_syy": float(curve["syy"][-1])}
+
+    def plot(self, curve, path):
+        how = "constant volume" if self.normal_stress is None else f"σn = {self.normal_stress / 1e6:.4g} MPa"
+        second = 100.0 * curve["ev"] if self.normal_stress is not None else -curve["syy"] / 1e6
+        label = "volumetric strain εv [%]" if self.normal_stress is not None else "normal stress -σyy [MPa]"
+        _plot_two(100.0 * curve["gxy"], np.abs(curve["sxy"]) / -curve["syy"], second, "shear strain γxy [%]",
+                  "|τxy| / σn", label, path, f"GEM simple shear, {self.cell.n_grains} grains, {how}")
+
+
+def shear(cell, gamma=0.1, steps=100, normal_stress=None, options=None, out=None, progress=None, resume=False,
+          *, initial_steps=5, fit_strain=2.5e-4):
+    """Simple shear of ``cell`` by GEM: ``γ_xy`` driven to ``gamma`` in ``steps`` steps, ``ε_xx = 0``.
+
+    With ``normal_stress`` None: constant volume (``ε_yy = 0``) from the isotropic state at the
+    cell's ``-σ_yy``; otherwise ``σ_yy`` held at ``-normal_stress`` after an isotropic
+    consolidation to it. Parameters and return value as :func:`biaxial`; the summary has
+    ``shear_modulus`` (fit over ``fit_strain``), ``shear_modulus_tangent``, ``peak_shear_ratio``
+    (max ``|σxy|/σn``) and its angle ``peak_shear_friction_deg``, ``peak_stress_ratio`` (σ1/σ3).
+    """
+    return _Shear(cell, gamma, steps, normal_stress, options, out, progress, resume, initial_steps,
+                  fit_strain).run()
