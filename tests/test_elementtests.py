@@ -309,3 +309,19 @@ def test_cli_bad_input_exit_2(cell50_file, tmp_path, capsys, argv, message):
     assert code == 2
     err = capsys.readouterr().err
     assert "yade-fe2: error:" in err and message in err
+
+
+def test_gem_refresh_after_packing_keeps_current_yade_scene(cell50):
+    """pack_cell / dem.biaxial rebuild YADE's current scene; the collider's private scene must
+    survive it, or its refresh would run in (and wipe) the current scene."""
+    from yade_fe2 import yadeio
+    from yade_fe2.collider import candidate_pairs
+
+    yadeio.scene_from_cell(cell50)
+    yw, _, _ = yadeio._yade()
+    O = yw.Omega()
+    n = len(O.bodies)
+    candidate_pairs(cell50.hsize, cell50.centres, cell50.radii, 1e-5)
+    yadeio.scene_from_cell(cell50)  # resets the current scene only
+    candidate_pairs(cell50.hsize, cell50.centres, cell50.radii, 1e-5)
+    assert len(O.bodies) == n == cell50.n_grains

@@ -26,7 +26,10 @@ with ``i = id1``, ``j = id2``, ``shift = cellDist[:2]``; the force on ``id1`` is
 
 .. warning::
    YADE's ``Omega`` is one per process. :func:`scene_from_cell`, :func:`export_scene` and
-   :func:`import_scene` **reset it** (whatever scene was loaded is lost); :func:`cell_from_scene`
+   :func:`import_scene` **reset its current scene** (whatever scene was loaded there is lost;
+   other scenes, such as the private one of :mod:`yade_fe2.collider`, are kept: ``O.reset()``
+   would delete them and leave the collider working in, and wiping, the current scene);
+   :func:`cell_from_scene`
    and :func:`stress_from_scene` read the current scene. Use one OpenMP thread
    (``OMP_NUM_THREADS=1``, the default set by :func:`yade_fe2.yadeenv.import_yade`) for
    repeatable runs.
@@ -171,7 +174,7 @@ def scene_from_cell(cell, *, density=DENSITY, damping=0.2, dt=None):
         raise InputError(f"time step must be a positive number [s], got {dt!r}")
     yw, yutils, mne = _yade()
     O = yw.Omega()
-    O.reset()
+    O.resetThisScene()  # not O.reset(): keep the collider's scene
     mat = cell.material
     lz = z_size(cell)
     O.periodic = True
@@ -447,7 +450,7 @@ def import_scene(path, *, material=None):
         raise CellFormatError(f"YADE scene file {path!r} does not exist")
     yw, _, _ = _yade()
     O = yw.Omega()
-    O.reset()
+    O.resetThisScene()  # not O.reset(): keep the collider's scene
     try:
         O.load(str(path), True)
     except RuntimeError as exc:

@@ -1,0 +1,114 @@
+"""Helpers shared by the validation scripts: cached packed cells, DEM rate studies, curve
+comparison. Run with Debian's /usr/bin/python3 (YADE is built for it)."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+WORK = os.path.join(HERE, "work")        # git-ignored cache
+RESULTS = os.path.join(HERE, "results")  # committed outputs
+sys.path.insert(0, os.path.dirname(HERE))
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # repeatable YADE runs
+
+
+def log(*args):
+    print(*args, file=sys.stderr, flush=True)
+
+
+def cached_cell(n, seed=1):
+    """The paper's cell of ``n`` grains (diameters 0.3–0.6 mm, 0.2 MPa), packed by YADE once and
+    cached under validation/work/."""
+    from yade_fe2.cell import Cell
+    from yade_fe2.packing import pack_cell
+
+    os.makedirs(WORK, exist_ok=True)
+    path = os.path.join(WORK, f"cell{n}_s{seed}.npz")
+    if os.path.exists(path):
+        return Cell.load(path)
+    log(f"packing {n} grains (seed {seed}) with YADE ...")
+    t0 = time.perf_counter()
+    cell = pack_cell(n, seed=seed)
+    cell.save(path)
+    log(f"  packed in {time.perf_counter() - t0:.1f} s -> {path}")
+    return cell
+
+
+def axial(curve):
+    return -np.asarray(curve["eyy"])
+
+
+def first_peak(curve, drop=0.03):
+    """Index of the first peak of the stress ratio: the running maximum before the ratio first
+    falls more than ``drop`` (relative) below it; the global maximum if it never does."""
+    r = np.asarray(curve["stress_ratio"])
+    best = 0
+    for k in range(len(r)):
+        if r[k] > r[best]:
+            best = k
+        elif r[k] < (1 - drop) * r[best]:
+            return best
+    return int(np.nanargmax(r))
+
+
+def at_strain(curve, strains, column="stress_ratio"):
+    """``column`` interpolated at axial strains ``strains`` (NaN beyond the curve)."""
+    e = axial(curve)
+    return np.interp(strains, e, np.asarray(curve[column]), left=np.nan, right=np.nan)
+
+
+def max_rel_diff(a, b, upto, column="stress_ratio", n=400):
+    """Max of ``|a - b| / b`` in ``column`` over axial strains (0, upto]."""
+    grid = np.linspace(0, upto, n + 1)[1:]
+    va, vb = at_strain(a, grid, column), at_strain(b, grid, column)
+    ok = np.isfinite(va) & np.isfinite(vb)
+    return float(np.max(np.abs(va[ok] - vb[ok]) / np.abs(vb[ok]))) if ok.any() else float("nan")
+
+
+def dem_rate_study(cell, inertial_numbers, axial_strain, n_records=100, label=""):
+    """YADE DEM drained biaxial of ``cell`` at each inertial number (a halving sequence, fastest
+    first). Returns ``{I: result}`` and the table of the halving test: for each pair (I, I/2),
+    the max relative change of the stress ratio up to the first peak of the slower run."""
+    from yade_fe2 import dem
+
+    runs = {}
+    for I in inertial_numbers:
+        log(f"DEM {label} I = {I:.3g} to {100 * axial_strain:g} % ...")
+        res = dem.biaxial(cell, axial_strain=axial_strain, inertial_number=I, n_records=n_records)
+        s = res["summary"]
+        log(f"  {s['dem_steps']} DEM steps in {s['wall_time']:.1f} s, E = {s['young'] / 1e6:.4g} MPa, "
+            f"ν = {s['poisson']:.4f}, peak R = {s['peak_stress_ratio']:.4f} at {100 * s['peak_axial_strain']:.2f} %")
+        runs[I] = res
+    table = []
+    Is = sorted(runs, reverse=True)
+    for fast, slow in zip(Is, Is[1:]):
+        a, b = runs[fast]["curve"], runs[slow]["curve"]
+        k = first_peak(b)
+        upto = float(axial(b)[k])
+        table.append({"fast": fast, "slow": slow, "first_peak_strain": upto,
+                      "first_peak_ratio": float(b["stress_ratio"][k]),
+                      "max_change_to_peak": max_rel_diff(a, b, upto)})
+    return runs, table
+
+
+def rate_independent(table, limit=0.01):
+    """The largest inertial number whose halving changes the stress ratio by < ``limit`` up to
+    the first peak (None if none does)."""
+    good = [row["fast"] for row in table if row["max_change_to_peak"] < limit]
+    return max(good) if good else None
+
+
+def write_json(obj, path):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=1, default=float)
+
+
+def md_table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
