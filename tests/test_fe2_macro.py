@@ -115,6 +115,24 @@ def test_step_cutback_recovers_and_fails_clearly(tmp_path):
         run_biaxial(str(tmp_path / "fail"), factory=HyperbolicFactory(S3, max_dstrain=1e-5), max_cutbacks=2, **case)
 
 
+class Jump(HyperbolicElastic):
+    """A law whose σ_xx jumps (by σ3) at ε_xx = 0.001: no lateral equilibrium exists near it."""
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, 1e20, stress0=isotropic_stress(S3))
+
+    def response(self, strain):
+        stress, tangent = super().response(strain)
+        return stress + (S3 if strain[0] > 0.001 else 0.0) * np.array([1.0, 0.0, 0.0]), tangent
+
+
+def test_newton_stagnation_is_detected(tmp_path):
+    with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton stagnates") as info:
+        run_biaxial(str(tmp_path), factory=Jump, axial_strain=0.01, steps=2, mesh="1x2", smooth=True,
+                    max_cutbacks=1, vtk=False, hdf5=False, plots=False)
+    assert info.value.state["step"] == 1
+
+
 class CellLaw(HyperbolicElastic):
     """A test law carrying a (dummy) cell, for the micro-output hook."""
 
@@ -192,3 +210,12 @@ def test_point_set_protocol_errors():
     pts = SerialPoints(ElasticFactory(S3), 2)
     with pytest.raises(ValueError, match="shape"):
         pts.trial(np.zeros((3, 3)))
+
+
+def test_docstring_examples():
+    import doctest
+
+    from yade_fe2.fe2 import driver, model
+
+    for module in (driver, model):
+        assert doctest.testmod(module).failed == 0

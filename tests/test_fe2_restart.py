@@ -7,7 +7,7 @@ import time
 
 from test_fe2_parallel import assert_same_run
 
-from yade_fe2.fe2 import HyperbolicFactory, run_biaxial
+from yade_fe2.fe2 import HyperbolicFactory, run_biaxial  # noqa: F401 (used by eval(FACTORY))
 from yade_fe2.fe2.checkpoint import load_checkpoint
 
 STEPS = 12

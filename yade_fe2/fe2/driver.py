@@ -55,6 +55,20 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
     -------
     Solver or None
         The finished solver (``records``, ``u``, ``stress``, ...), None on MPI ranks other than 0.
+
+    Examples
+    --------
+    A strip footing on a layer, pressed down by 1 mm (any quad mesh, any BCs):
+
+    >>> import numpy as np, skfem
+    >>> from yade_fe2.fe2 import ElasticFactory, Model, run_problem
+    >>> model = Model(skfem.MeshQuad.init_tensor(np.linspace(0, 1, 9), np.linspace(0, 0.5, 5)), "q8")
+    >>> model.fix(lambda x: np.isclose(x[1], 0.0))                        # base fixed
+    >>> model.fix(lambda x: np.isclose(x[0], 0.0) | np.isclose(x[0], 1.0), "x")
+    >>> model.fix(lambda x: np.isclose(x[1], 0.5) & (x[0] < 0.26), "y", value=-1e-3)
+    >>> solver = run_problem(model, ElasticFactory(sigma3=0.0), steps=2)
+    >>> [r["iterations"] for r in solver.records]
+    [0, 1, 1]
     """
     config = dict(config or {})
     is_root = True

@@ -16,7 +16,7 @@ import logging
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS2, ElementVector,
@@ -277,7 +277,10 @@ class Solver:
     (from the committed state). The first iterate of a step is the linear predictor with the
     committed tangents. A step whose Newton iteration fails (no convergence in ``max_iter``,
     divergence, singular tangent, or a point raising :class:`ConvergenceError`) is halved, up
-    to ``max_cutbacks`` times; the sub-steps then run to the end of the step. Increments are
+    to ``max_cutbacks`` times; the sub-steps then run to the end of the step. Newton is
+    declared failed early when the residual exceeds its first value after 4 iterations
+    (divergence) or is not below ``stagnation`` times its value two iterations earlier
+    (cycling, e.g. contacts flipping between stick and slip). Increments are
     exact binary fractions of a step, so a resumed run follows the same path bit for bit.
 
     Parameters
@@ -293,6 +296,8 @@ class Solver:
         Maximum Newton iterations per (sub-)step.
     max_cutbacks : int
         Maximum number of halvings of a step.
+    stagnation : float
+        Factor of the stagnation test (see above), in (0, 1].
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -304,7 +309,7 @@ class Solver:
     """
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
-                 observers=(), checkpoint=None, config=None, progress=None):
+                 observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -315,6 +320,9 @@ class Solver:
             raise InputError(f"max_cutbacks must be an integer in 0..30, got {max_cutbacks!r}")
         if points.n != model.n_points:
             raise InputError(f"the point set has {points.n} points, the model {model.n_points}")
+        if not (0 < stagnation <= 1):
+            raise InputError(f"stagnation must be in (0, 1], got {stagnation!r}")
+        self.stagnation = float(stagnation)
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -435,6 +443,12 @@ class Solver:
             if iterations >= 4 and res > residuals[0]:
                 raise ConvergenceError(
                     "Newton is diverging (residuals " + ", ".join(f"{r:.2e}" for r in residuals) + ")",
+                    residual=res)
+            if len(residuals) >= 3 and res > self.stagnation * residuals[-3]:
+                # no progress over two iterations: typically points flipping between two
+                # contact states (stick/slip) from one iterate to the next; a smaller step helps
+                raise ConvergenceError(
+                    "Newton stagnates (residuals " + ", ".join(f"{r:.2e}" for r in residuals) + ")",
                     residual=res)
             u = u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
             iterations += 1

@@ -1,7 +1,6 @@
 """Element tests of a single point law (no mesh), to compare with homogeneous macro solutions."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
