@@ -83,7 +83,8 @@ void bind_gem(py::module_& m) {
         .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
         .def_readonly("residual", &gem::SolveReport::residual)
         .def_readonly("stress_residual", &gem::SolveReport::stress_residual)
-        .def_readonly("message", &gem::SolveReport::message);
+        .def_readonly("message", &gem::SolveReport::message)
+        .def_readonly("history", &gem::SolveReport::history);
 
     py::class_<gem::Cell>(m, "GemCell")
         .def(py::init<const gem::Mat2&, const gem::MatX&, const gem::VecX&, const gem::VecX&,

@@ -201,6 +201,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     e_ = de;
     evaluate(true);
     const std::array<bool, 3> no_mask = {false, false, false};
+    // Largest change of a stress-driven strain in one iteration: twice the driven strain
+    // increment, or max_strain_iter when every component is stress-driven.
+    double strain_cap = 0.0;
+    for (int k = 0; k < 3; ++k)
+        if (!stress_mask[k]) strain_cap = std::max(strain_cap, 2.0 * std::abs(de[k]));
+    strain_cap = strain_cap > 0.0 ? std::min(strain_cap, opts.max_strain_iter) : opts.max_strain_iter;
 
     // Scales fixed for the whole solve, so that a state whose contacts all opened cannot look
     // balanced to the line search; convergence is judged on the current mean contact force.
@@ -256,10 +262,10 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             const VecX x = A.fullPivLu().solve(b);
             for (int a = 0; a < nf; ++a) d_e[fr[a]] = x[a];
             const double de_max = d_e.cwiseAbs().maxCoeff();
-            if (de_max > opts.max_strain_iter) {
-                // Trust region on the macro strain: a larger strain change than the contact
-                // overlaps can absorb would open every contact at once.
-                d_e *= opts.max_strain_iter / de_max;
+            if (de_max > strain_cap) {
+                // Trust region on the macro strain: near a peak the condensed tangent is nearly
+                // singular and a full step would tear the packing open.
+                d_e *= strain_cap / de_max;
             }
         }
         d_u = X.col(0) - X.rightCols(3) * d_e;
@@ -282,8 +288,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             e_ = e_old + alpha * d_e;
             evaluate(true);
             measure();
-            if (merit + (with_stress ? rs * rs : 0.0) < merit_old) return true;
+            if (merit + (with_stress ? rs * rs : 0.0) < merit_old) {
+                rep.history.push_back(rf);
+                return true;
+            }
         }
+        rep.history.push_back(-rf);  // negative: the step was rejected
         du_ = du_old;
         e_ = e_old;
         evaluate(true);
@@ -300,6 +310,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         for (int it = 0; it < opts.max_relax && rf >= goal; ++it) {
             if (it % 20 == 0) {
                 if (it) evaluate(true);
+                compute_closing_bound();
+                if (closing_bound_ >= margin_) return false;  // beyond the candidates
                 mass = VecX::Constant(ndof, 2.0 * (law_.kn + law_.kt));
                 for (const auto& tr : trip_) mass[tr.row()] += std::abs(tr.value());
             }
@@ -318,6 +330,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         }
         evaluate(true);
         measure();
+        return true;
     };
     // Static equilibrium of the grains at the current macro strain: Newton, and relaxation
     // rounds of decreasing goal wherever Newton stalls.
@@ -327,13 +340,22 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             if (rep.iterations >= opts.max_iter) return false;
             if (newton_iteration(no_mask)) continue;
             if (relaxations >= opts.max_relaxations) return false;
-            relax(std::max(0.5 * opts.tol, opts.relax_tol * std::pow(1e-2, relaxations++)));
+            if (!relax(std::max(0.5 * opts.tol, opts.relax_tol * std::pow(1e-2, relaxations++)))) {
+                rep.needs_refresh = true;
+                return false;
+            }
         }
         return true;
     };
 
     bool ok = false;
     const bool mixed = stress_mask != no_mask;
+    auto finish = [&]() {
+        rep.residual = rf;
+        rep.stress_residual = rs;
+        trial_valid_ = false;
+        return rep;
+    };
     // Monolithic Newton on grains and stress-driven strains together (the fast path).
     while (true) {
         if (rf < opts.tol && rs < opts.tol) {
@@ -343,6 +365,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         if (rep.iterations >= opts.max_iter || !newton_iteration(stress_mask)) break;
     }
     if (!ok && !mixed) ok = equilibrate();
+    if (rep.needs_refresh) return finish();
     if (!ok && mixed) {
         // Nested: equilibrate the grains at fixed strain, then correct the stress-driven strains
         // with the condensed tangent, halving the correction while it does not reduce the
@@ -376,6 +399,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             }
         }
         ok = ok && rf < opts.tol && rs < opts.tol;
+        if (rep.needs_refresh) return finish();
     }
 
     if (ok) {

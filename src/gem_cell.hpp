@@ -54,8 +54,8 @@ struct SolveOptions {
     int max_iter = 100;         // Newton iterations of one solve
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
-    int max_relax = 20000;          // dynamic relaxation iterations of one relaxation
-    int max_relaxations = 6;        // relaxations in one solve
+    int max_relax = 3000;           // dynamic relaxation iterations of one relaxation
+    int max_relaxations = 3;        // relaxations in one solve
     double relax_tol = 1e-4;        // relaxation hands back to Newton below this residual
 };
 
@@ -67,6 +67,7 @@ struct SolveReport {
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;
     std::string message;
+    std::vector<double> history;  // relative unbalanced force after each Newton iteration
 };
 
 class Cell {

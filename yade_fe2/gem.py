@@ -47,6 +47,9 @@ class SolverOptions:
         a candidate; candidates are refreshed once grains may have closed it.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
+    relax_depth : int
+        Step cuts made by Newton's method alone before dynamic relaxation may help
+        (0: relax at once).
     """
 
     tol: float = 1e-8
@@ -54,6 +57,7 @@ class SolverOptions:
     max_cuts: int = 8
     margin: float = 0.25
     regularization: float = 1e-10
+    relax_depth: int = 2
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
@@ -223,27 +227,44 @@ class GemCell:
         self.refreshes += 1
 
     # -- solving ------------------------------------------------------------------------------
-    def _solve_once(self, core, de, mask, target, result):
-        """One solve from ``core``'s committed state, refreshing candidates if needed."""
+    def _solve_once(self, core, de, mask, target, result, relax):
+        """One solve from ``core``'s committed state, refreshing candidates if needed.
+
+        With ``relax=False`` the solve gives up where Newton's method stalls (cheaper than
+        relaxing: a halved step usually converges by Newton alone); an integer ``relax`` lets
+        dynamic relaxation run ``2**relax`` times its default length.
+        """
         opts = self.options.core()
-        for _ in range(3):
+        if relax is False:
+            opts.max_relaxations = 0
+        else:
+            # deeper cuts are closer to a collapse: give the relaxation more room
+            opts.max_relax = min(opts.max_relax * 2 ** relax, 100_000)
+        max_margin = 2.0 * float(np.mean(self._core.radii))  # one mean diameter
+        for _ in range(6):
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
             result.damped_iterations += rep.damped_iterations
             result.residual = rep.residual
-            if rep.damped_iterations:
+            if rep.converged and rep.damped_iterations:
                 result.messages.append(
-                    f"damped relaxation used for {rep.damped_iterations} of {rep.iterations} iterations"
+                    f"dynamic relaxation used ({rep.damped_iterations} iterations besides "
+                    f"{rep.iterations} Newton iterations): the cell passed an instability"
                 )
-            if not (rep.converged and rep.needs_refresh):
+            bound = core.closing_bound
+            if not rep.needs_refresh or bound > max_margin:
                 return rep
-            self._refresh(core, max(self._base_margin(), 2.0 * core.closing_bound))
+            self._refresh(core, min(max(self._base_margin(), 2.0 * bound), max_margin))
             result.refreshes += 1
         return rep
 
-    def _advance(self, core, de, mask, t0, t1, depth, result):
-        """Solve ``de`` (stress targets from t0 to t1) on ``core``, halving on failure."""
-        rep = self._solve_once(core, de, mask, t1, result)
+    def _advance(self, core, de, mask, t0, t1, depth, result, failed=None):
+        """Solve ``de`` (stress targets from t0 to t1) on ``core``, halving on failure.
+
+        ``failed`` is the report of a solve of this very step that already failed.
+        """
+        relax = depth - self.options.relax_depth if depth >= self.options.relax_depth else False
+        rep = failed or self._solve_once(core, de, mask, t1, result, relax)
         if rep.converged:
             result.strain_increment = result.strain_increment + np.array(core.strain_increment)
             return
@@ -283,13 +304,13 @@ class GemCell:
             raise InputError("strain increments and stress targets must be finite numbers")
         result = StepResult(np.zeros(3), np.zeros((3, 3)), np.zeros(3))
         core = self._core
-        rep = self._solve_once(core, de, mask, target, result)
+        rep = self._solve_once(core, de, mask, target, result, 0 if self.options.relax_depth == 0 else False)
         if rep.converged:
             result.strain_increment = np.array(core.strain_increment)
         else:
             core = self._core.copy()
             t0 = np.where(mask, self._stress, target)
-            self._advance(core, de, mask, t0, target, 0, result)
+            self._advance(core, de, mask, t0, target, 0, result, failed=rep)
         status = np.asarray(core.status)
         result.stress = np.array(core.stress)
         result.tangent = np.array(core.tangent)
