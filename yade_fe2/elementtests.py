@@ -317,6 +317,7 @@ class _Test:
                            f"from step {st['k']}" if self.files else ""),
                         residual=exc.residual, state=exc.state)
                     error.step, error.where = k, where
+                    error.__cause__ = exc
                     break
                 dt = time.perf_counter() - t0
                 st["wall"] += dt
