@@ -7,6 +7,7 @@ from setuptools import setup
 core = Pybind11Extension(
     "yade_fe2._core",
     sorted(glob("src/*.cpp")),
+    depends=sorted(glob("src/*.hpp")),
     include_dirs=["src", "/usr/include/eigen3"],
     cxx_std=17,
     extra_compile_args=["-O3", "-DNDEBUG"],

@@ -222,7 +222,9 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         rs = 0.0;
         for (int k = 0; k < 3; ++k)
             if (stress_mask[k]) rs = std::max(rs, std::abs(stress_[k] - target[k]) / sscale);
-        merit = std::pow(fmax / fscale0, 2);
+        // The line search merit is the 2-norm (a Newton direction always descends it), with
+        // stress errors weighted like the unbalanced force of one grain.
+        merit = force_.squaredNorm() / (fscale0 * fscale0);
     };
     measure();
 
@@ -271,8 +273,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         d_u = X.col(0) - X.rightCols(3) * d_e;
         return Chat;
     };
-    // One Newton iteration with backtracking on the residual (unbalanced forces, plus stress
-    // errors of `mask`); false if no step length reduces it (the state is left unchanged).
+    // One Newton iteration on the unbalanced forces and the stress errors of `mask`, with
+    // backtracking; false if no step length reduces the residual (state left unchanged).
     auto newton_iteration = [&](const std::array<bool, 3>& mask) {
         ++rep.iterations;
         if (!factorize()) return false;
@@ -281,23 +283,70 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         newton_step(mask, d_u, d_e);
         const VecX du_old = du_;
         const Vec3 e_old = e_;
-        const bool with_stress = mask != no_mask;
-        const double merit_old = merit + (with_stress ? rs * rs : 0.0);
-        for (double alpha = 1.0; alpha >= 0.124; alpha *= 0.5) {
+        const double merit_old = merit + rs * rs;
+        for (double alpha = 1.0; alpha >= 1.0 / 64; alpha *= 0.5) {
             du_ = du_old + alpha * d_u;
             e_ = e_old + alpha * d_e;
             evaluate(true);
             measure();
-            if (merit + (with_stress ? rs * rs : 0.0) < merit_old) {
+            if (merit + rs * rs < merit_old) {
                 rep.history.push_back(rf);
                 return true;
             }
         }
-        rep.history.push_back(-rf);  // negative: the step was rejected
         du_ = du_old;
         e_ = e_old;
         evaluate(true);
         measure();
+        rep.history.push_back(-rf);  // negative: the step was rejected
+        return false;
+    };
+    // One iteration of grain equilibrium at fixed strain in a trust region (Powell's dogleg
+    // between the Newton step and the steepest descent of |F|^2): floppy modes (rolling, grains
+    // held by sliding contacts) have next to no stiffness, and non-associated friction makes
+    // K non-symmetric, so neither a long Newton step nor a damped one is sure to help; the
+    // dogleg always is, for a small enough radius. False if the radius collapses.
+    double radius = 0.1 * (n_ ? r_.mean() : 1.0);
+    auto dogleg_iteration = [&]() {
+        ++rep.iterations;
+        if (!factorize()) return false;
+        VecX d_n(ndof);
+        Vec3 d_e;
+        newton_step(no_mask, d_n, d_e);
+        const VecX s = K.transpose() * force_;
+        const VecX Ks = K * s;
+        const VecX d_c = (s.squaredNorm() / std::max(Ks.squaredNorm(), 1e-300)) * s;
+        const double nn = d_n.norm(), nc = d_c.norm();
+        const VecX du_old = du_;
+        const double merit_old = merit;
+        const double floor = 1e-10 * (n_ ? r_.mean() : 1.0);
+        while (radius > floor) {
+            VecX d;
+            if (nn <= radius) {
+                d = d_n;
+            } else if (nc >= radius) {
+                d = (radius / nc) * d_c;
+            } else {
+                const VecX w = d_n - d_c;
+                const double a = w.squaredNorm(), b = 2.0 * d_c.dot(w), c = nc * nc - radius * radius;
+                const double beta = (-b + std::sqrt(b * b - 4.0 * a * c)) / (2.0 * a);
+                d = d_c + beta * w;
+            }
+            du_ = du_old + d;
+            evaluate(true);
+            measure();
+            if (merit < merit_old) {
+                if (d.norm() >= 0.99 * radius) radius *= 2.0;
+                rep.history.push_back(rf);
+                return true;
+            }
+            radius = 0.25 * std::min(radius, d.norm());
+        }
+        radius = 0.1 * (n_ ? r_.mean() : 1.0);
+        du_ = du_old;
+        evaluate(true);
+        measure();
+        rep.history.push_back(-rf);
         return false;
     };
     // Dynamic relaxation of the grains at fixed macro strain, with kinetic damping, for where
@@ -338,7 +387,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         int relaxations = 0;
         while (rf >= opts.tol) {
             if (rep.iterations >= opts.max_iter) return false;
-            if (newton_iteration(no_mask)) continue;
+            if (dogleg_iteration()) continue;
             if (relaxations >= opts.max_relaxations) return false;
             if (!relax(std::max(0.5 * opts.tol, opts.relax_tol * std::pow(1e-2, relaxations++)))) {
                 rep.needs_refresh = true;

@@ -102,6 +102,26 @@ def rate_independent(table, limit=0.01):
     return max(good) if good else None
 
 
+_KEY = []
+
+
+def solver_key():
+    """Short hash of the GEM build (the C++ extension and gem.py) when first asked (the GEM core
+    is under development: results are tagged with it)."""
+    if not _KEY:
+        import hashlib
+
+        import yade_fe2._core as core
+        import yade_fe2.gem as gem
+
+        h = hashlib.sha1()
+        for path in (core.__file__, gem.__file__):
+            with open(path, "rb") as f:
+                h.update(f.read())
+        _KEY.append(h.hexdigest()[:10])
+    return _KEY[0]
+
+
 def write_json(obj, path):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w") as f:

@@ -185,9 +185,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     quick = args.quick
     axial_strain, steps = (0.03, 30) if quick else (0.10, 100)
-    rates = (4e-4, 2e-4, 1e-4) if quick else (8e-4, 4e-4, 2e-4, 1e-4, 5e-5)
+    rates = (1.6e-3, 8e-4, 4e-4, 2e-4) if quick else (3.2e-3, 1.6e-3, 8e-4, 4e-4, 2e-4, 1e-4, 5e-5)
     ns = (50, 100, 200, 400) if quick else (50, 100, 200, 400, 800, 1600)
     t_all = time.perf_counter()
+    build = C.solver_key()
+    load = os.getloadavg()[0]
 
     cell = C.cached_cell(200, 1)
     gem_res, log, prep, failure = gem_run(cell, axial_strain, steps, args.tol)
@@ -215,8 +217,9 @@ def main(argv=None):
     # -- report --------------------------------------------------------------------------------
     lines = [f"# GEM cell benchmark{' (quick)' if quick else ''}", "",
              f"200-grain cell (pack seed 1), drained biaxial to {100 * axial_strain:g} % axial strain in {steps} steps, "
-             f"tol {args.tol:g}, σ3 = {gs['lateral_stress']:.6g} Pa; one thread; "
-             f"{time.strftime('%Y-%m-%d %H:%M')}.", ""]
+             f"tol {args.tol:g}, σ3 = {gs['lateral_stress']:.6g} Pa; one thread; GEM build {build}; "
+             f"{time.strftime('%Y-%m-%d %H:%M')}; load average at the start {load:.1f} on {os.cpu_count()} cores "
+             "(other jobs share the machine: timings are indicative).", ""]
     gem_rows = [
         ("steps done", f"{gs['steps_done']} / {steps}" + (f" (FAILED at step {failure['step']}: {failure['where']})" if failure else "")),
         ("wall time (test, incl. consolidation and I/O)", f"{gs['wall_time']:.2f} s"),
@@ -248,10 +251,10 @@ def main(argv=None):
         dem_rows.append([f"{I:.3g}", f"{s['strain_rate']:.3g}", s["dem_steps"], f"{s['wall_time']:.1f}",
                          f"{s['young'] / 1e6:.4g}", f"{s['poisson']:.4f}", f"{s['peak_stress_ratio']:.4f}",
                          f"{100 * s['peak_axial_strain']:.2f}", f"{s['max_lateral_error']:.1e}",
-                         f"{s['wall_time'] / gs['wall_time']:.1f}"])
+                         f"{gs['wall_time'] / s['wall_time']:.1f}"])
     lines += ["## YADE DEM, same cell, same strain", "",
               C.md_table(["I", "rate [1/s]", "DEM steps", "wall [s]", "E [MPa]", "ν", "peak R", "at [%]",
-                          "max |σxx+σ3|/σ3", "wall / GEM wall"], dem_rows), "",
+                          "max |σxx+σ3|/σ3", "GEM wall / DEM wall"], dem_rows), "",
               "Halving the rate: max relative change of σ1/σ3 up to the first peak of the slower run", "",
               C.md_table(["I", "I/2", "first peak (slower) at [%]", "R there", "max change"],
                          [[f"{h['fast']:.3g}", f"{h['slow']:.3g}", f"{100 * h['first_peak_strain']:.2f}",
@@ -279,7 +282,7 @@ def main(argv=None):
     os.makedirs(C.RESULTS, exist_ok=True)
     with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
         f.write(text + "\n")
-    C.write_json({"gem_summary": {k: v for k, v in gs.items() if k != "initial_tangent"}, "gem_steps": log,
+    C.write_json({"build": build, "gem_summary": {k: v for k, v in gs.items() if k != "initial_tangent"}, "gem_steps": log,
                   "gem_failure": failure, "dem": {str(I): runs[I]["summary"] for I in runs}, "halving": halving,
                   "rate_independent_I": chosen, "scaling": scale},
                  os.path.join(C.RESULTS, name + ".json"))

@@ -18,7 +18,6 @@ solver build, so a rebuilt core starts afresh) and DEM runs are cached there; ``
 recomputes everything.
 """
 import argparse
-import hashlib
 import json
 import os
 import pickle
@@ -32,24 +31,6 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 
 STRAINS = (0.01, 0.02, 0.05)
-
-
-_KEY = []
-
-
-def solver_key():
-    """Short hash of the GEM build (the C++ extension and gem.py) when the script started."""
-    if _KEY:
-        return _KEY[0]
-    import yade_fe2._core as core
-    import yade_fe2.gem as gem
-
-    h = hashlib.sha1()
-    for path in (core.__file__, gem.__file__):
-        with open(path, "rb") as f:
-            h.update(f.read())
-    _KEY.append(h.hexdigest()[:10])
-    return _KEY[0]
 
 
 def run_gem(cell, seed, axial_strain, steps, work, label):
@@ -163,7 +144,7 @@ def main(argv=None):
     axial_strain, steps = (0.05, 50) if quick else (0.10, 100)
     rates = (1.6e-3, 4e-4, 1e-4) if quick else (1.6e-3, 4e-4, 1e-4, 2.5e-5)
     name = "gem_vs_dem_quick" if quick else "gem_vs_dem"
-    work = os.path.join(C.WORK, f"{name}_{solver_key()}")
+    work = os.path.join(C.WORK, f"{name}_{C.solver_key()}")
     if args.fresh and os.path.isdir(work):
         shutil.rmtree(work)
     os.makedirs(work, exist_ok=True)
@@ -247,7 +228,7 @@ def main(argv=None):
              f"σ3 = the cell's -σxx (0.2 MPa); GEM {steps} steps to {100 * axial_strain:g} % at tol 1e-8; DEM at inertial "
              f"numbers {', '.join(f'{I:g}' for I in rates)}; E and ν fitted over the first 2.5e-4 of axial strain "
              "(plane strain, isotropic). Differences relative to GEM of the same seed. "
-             f"Solver build {solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}.", "",
+             f"Solver build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}.", "",
              C.md_table(head, rows), "",
              "## DEM approaching GEM as the rate goes down (σ1/σ3, up to GEM's first peak)", "",
              C.md_table(["seed", "I", "GEM first peak at [%]", "mean |ΔR|/R", "max |ΔR|/R", "max |Δεv| [%]",

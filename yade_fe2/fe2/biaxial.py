@@ -212,9 +212,13 @@ class HyperbolicFactory:
 @dataclass
 class GemFactory:
     """GEM cells: ``yade_fe2.packing.pack_cell(grains, seed=..., p0=p0)`` then
-    ``yade_fe2.gem_law.GemLaw.consolidated(cell, σ3)``. Homogeneous: one cell (seed ``seed``)
-    copied to every point (packed once per process); heterogeneous: point ``i`` gets its own
-    random cell, seeded from ``(seed, i)``. ``options`` go to ``GemLaw.consolidated``."""
+    ``yade_fe2.gem_law.GemLaw.consolidated(cell, σ3, **options)``.
+
+    Homogeneous (default): one cell, seed ``seed``, for every point; :meth:`prepare` packs it
+    once in the main process (it then travels with the factory), and each process consolidates
+    it once and deep-copies the law to its points. Heterogeneous: point ``i`` packs its own
+    random cell, seeded from ``(seed, i)``, where it lives.
+    """
 
     sigma3: float
     grains: int = 200
@@ -222,14 +226,14 @@ class GemFactory:
     heterogeneous: bool = False
     p0: float = 2.0e5
     options: dict = field(default_factory=dict)
+    cell: object = field(default=None, repr=False, compare=False)
 
     def cell_seed(self, point):
         if not self.heterogeneous:
             return int(self.seed)
         return int(np.random.SeedSequence([int(self.seed), int(point)]).generate_state(1)[0])
 
-    def make(self, point):
-        """Pack and consolidate the cell of ``point`` (the one place that calls the micro API)."""
+    def _import(self):
         try:
             from ..gem_law import GemLaw
             from ..packing import pack_cell
@@ -238,8 +242,23 @@ class GemFactory:
                 raise
             raise InputError(f"the GEM point law needs {exc.name}, which this installation lacks; "
                              "use --law toy or --law elastic meanwhile") from exc
+        return GemLaw, pack_cell
 
-        cell = pack_cell(self.grains, seed=self.cell_seed(point), p0=self.p0)
+    def pack(self, point):
+        """The packed (unconsolidated) cell of ``point``."""
+        _, pack_cell = self._import()
+        return pack_cell(self.grains, seed=self.cell_seed(point), p0=self.p0)
+
+    def prepare(self):
+        """Pack the shared cell of a homogeneous run (call once, before the points are built)."""
+        if not self.heterogeneous and self.cell is None:
+            self.cell = self.pack(0)
+
+    def make(self, point):
+        """Pack (or take the shared cell) and consolidate: the one place that calls the micro API."""
+        GemLaw, _ = self._import()
+        shared = self.cell is not None and not self.heterogeneous
+        cell = self.cell.copy() if shared else self.pack(point)
         return GemLaw.consolidated(cell, self.sigma3, **self.options)
 
     def __call__(self, point):
@@ -365,6 +384,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
             obs.append(CellSnapshots(os.path.join(out, "cells"), points, cells))
         return obs
 
+    if is_root and hasattr(factory, "prepare") and not (resume and os.path.exists(checkpoint)):
+        factory.prepare()
     solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
                          resume=resume, config=config, observers=observers, tol=tol,
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm)
