@@ -1,0 +1,44 @@
+"""FE² with GEM cells: the homogeneous patch test against the single-cell drained biaxial test."""
+import os
+
+import numpy as np
+
+from yade_fe2.curves import read_curve
+from yade_fe2.fe2 import run_biaxial
+from yade_fe2.fe2.biaxial import GemFactory
+
+S3 = 2.0e5
+
+
+def test_gem_patch_equals_single_cell_drained_biaxial(tmp_path):
+    """Smooth platens make the deformation uniform: with identical GEM cells every Gauss point
+    and the whole specimen must follow the cell's own drained biaxial test, solved by GEM's
+    mixed control (σxx and σxy held inside the cell solver, no macro mesh)."""
+    steps, strain = 3, 0.003
+    factory = GemFactory(S3, grains=30, seed=1)
+    summary = run_biaxial(str(tmp_path), factory=factory, sigma3=S3, axial_strain=strain, steps=steps,
+                          mesh="1x1", element="q4", smooth=True, tol=1e-10, vtk=False, plots=False,
+                          save_cells="none")
+    assert summary["steps"] == steps and summary["points"] == 4
+
+    gem = GemFactory(S3, grains=30, seed=1)(0).gem        # the same cell, consolidated alike
+    held = np.array(gem.stress)
+    ref = [held.copy()]
+    for _ in range(steps):
+        r = gem.step([0.0, -strain / steps, 0.0], stress_mask=(True, False, True), target=held)
+        assert r.residual < 1e-8
+        ref.append(np.array(r.stress))
+    ref = np.array(ref)
+
+    curve = read_curve(os.path.join(tmp_path, "curve.csv"))
+    print("max rel diff syy, sxx:", np.abs(curve["syy"] / ref[:, 1] - 1).max(), np.abs(curve["sxx"] / ref[:, 0] - 1).max())
+    np.testing.assert_allclose(curve["eyy"], -strain * np.arange(steps + 1) / steps, atol=1e-14)
+    # measured: 4e-13 (σyy) and 1e-12 (σxx)
+    np.testing.assert_allclose(curve["syy"], ref[:, 1], rtol=1e-9)
+    np.testing.assert_allclose(curve["sxx"], ref[:, 0], rtol=1e-9)
+    assert np.all(np.diff(-curve["syy"]) > 0)              # loading: the axial stress grows
+    import h5py
+
+    with h5py.File(os.path.join(tmp_path, "results.h5")) as f:
+        stress = f["steps"][f"{steps:06d}"]["stress"][()]
+    assert np.abs(stress - ref[-1]).max() <= 1e-9 * S3     # the same stress at every point
