@@ -42,3 +42,18 @@ def test_gem_patch_equals_single_cell_drained_biaxial(tmp_path):
     with h5py.File(os.path.join(tmp_path, "results.h5")) as f:
         stress = f["steps"][f"{steps:06d}"]["stress"][()]
     assert np.abs(stress - ref[-1]).max() <= 1e-9 * S3     # the same stress at every point
+
+
+def test_newton_with_gem_tangents_converges_quadratically():
+    """Rough platens (non-uniform strains), a stick-dominated first step: the cells' exact
+    condensed tangents give the macro Newton quadratic convergence (measured 1.3e-4, 3.6e-11,
+    7.7e-15)."""
+    from yade_fe2.fe2 import BiaxialCase, biaxial_model, run_problem
+
+    model, _ = biaxial_model(BiaxialCase(sigma3=S3, axial_strain=1e-3, steps=1, mesh="2x4", element="q4"))
+    factory = GemFactory(S3, grains=50, seed=1)
+    factory.prepare()
+    res = run_problem(model, factory, 1, tol=1e-13, max_iter=10).records[-1]["residuals"]
+    print("residuals:", " ".join(f"{r:.2e}" for r in res))
+    assert 1e-6 < res[0] < 1e-2 and res[-1] < 1e-13 and len(res) <= 4
+    assert res[1] <= 10 * res[0] ** 2
