@@ -2,6 +2,7 @@
 import os
 
 import numpy as np
+import pytest
 
 from yade_fe2.curves import read_curve
 from yade_fe2.fe2 import run_biaxial
@@ -57,3 +58,48 @@ def test_newton_with_gem_tangents_converges_quadratically():
     print("residuals:", " ".join(f"{r:.2e}" for r in res))
     assert 1e-6 < res[0] < 1e-2 and res[-1] < 1e-13 and len(res) <= 4
     assert res[1] <= 10 * res[0] ** 2
+
+
+GEM_ARGS = ["fe2", "biaxial", "--law", "gem", "--grains", "30", "--heterogeneous", "--seed", "2",
+            "--steps", "3", "--mesh", "1x1", "--axial-strain", "0.003", "--no-plots", "--no-vtk",
+            "--quiet", "--save-cells", "none"]
+
+
+def test_gem_serial_processes_mpi_and_resume_bitwise_identical(tmp_path):
+    """Heterogeneous GEM cells (a random cell per point): serial, worker processes and MPI give
+    the same bits, and a run stopped after a step and resumed ends with the same curve."""
+    import subprocess
+    import sys
+
+    from test_fe2_parallel import assert_same_run
+
+    from yade_fe2 import cli
+
+    serial, procs, mpi, stopped = (str(tmp_path / n) for n in ("serial", "procs", "mpi", "stopped"))
+    assert cli.main(GEM_ARGS + ["--out", serial]) == 0
+    assert cli.main(GEM_ARGS + ["--workers", "2", "--out", procs]) == 0
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    run = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable,
+                          "-m", "yade_fe2", *GEM_ARGS, "--mpi", "--out", mpi],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr
+    assert_same_run(serial, procs)
+    assert_same_run(serial, mpi)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(step, total, rec):
+        if step == 1:
+            raise Stop
+
+    kw = dict(factory=GemFactory(S3, grains=30, seed=2, heterogeneous=True), sigma3=S3, axial_strain=0.003,
+              steps=3, mesh="1x1", vtk=False, plots=False, save_cells="none")
+    with pytest.raises(Stop):
+        run_biaxial(stopped, progress=stop_after_first, **kw)
+    from yade_fe2.fe2.checkpoint import load_checkpoint
+
+    assert load_checkpoint(os.path.join(stopped, "checkpoint.pkl"))["solver"]["step"] == 1
+    summary = run_biaxial(stopped, resume=True, **kw)
+    assert summary["resumed"]
+    assert_same_run(serial, stopped)
