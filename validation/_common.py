@@ -132,3 +132,77 @@ def md_table(header, rows):
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cell-level studies of issue 5 (structure_study, particle_count_study, spring_study, report)
+
+PAPER_NS = (50, 100, 200, 400, 800, 1600)   # grain counts of the paper's cells (§4)
+PAPER_SEEDS = (1, 2, 3, 4, 5)               # five random cells per N
+
+
+def material_cell(n, seed, material, p0=2e5):
+    """Like :func:`cached_cell` but packed with ``material`` (springs) at ``p0``; cached under
+    validation/work/ by its parameters (the default material and p0 share cached_cell's file)."""
+    from yade_fe2.cell import Cell, Material
+    from yade_fe2.packing import pack_cell
+
+    if material == Material() and p0 == 2e5:
+        return cached_cell(n, seed)
+    os.makedirs(WORK, exist_ok=True)
+    m = material
+    path = os.path.join(WORK, f"cell{n}_s{seed}_kn{m.kn:g}_kt{m.kt:g}_phi{m.friction_deg:g}_p{p0:g}.npz")
+    if os.path.exists(path):
+        return Cell.load(path)
+    log(f"packing {n} grains (seed {seed}, kn {m.kn:g}, kt {m.kt:g}, p0 {p0:g}) with YADE ...")
+    t0 = time.perf_counter()
+    cell = pack_cell(n, seed=seed, material=m, p0=p0)
+    cell.save(path + ".tmp.npz")
+    os.replace(path + ".tmp.npz", path)
+    log(f"  packed in {time.perf_counter() - t0:.1f} s -> {path}")
+    return cell
+
+
+def machine():
+    """Cores, load average and date, for the record of a run."""
+    import platform
+
+    try:
+        load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        load = "?"
+    return {"cores": os.cpu_count(), "load_1_5_15": load, "host": platform.node(),
+            "date": time.strftime("%Y-%m-%d %H:%M %Z"), "python": sys.executable,
+            "omp_threads": os.environ.get("OMP_NUM_THREADS", "")}
+
+
+def mean_std(values):
+    """Mean and sample standard deviation of the finite values (NaN if none / one)."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else float("nan")
+
+
+def read_json(path, default=None):
+    if os.path.exists(path):
+        with open(path) as f:
+            return json.load(f)
+    return default
+
+
+def write_json_atomic(obj, path):
+    write_json(obj, path + ".tmp")
+    os.replace(path + ".tmp", path)
+
+
+def parse_ints(text):
+    return tuple(int(x) for x in str(text).split(",") if x.strip())
+
+
+def parse_floats(text):
+    return tuple(float(x) for x in str(text).split(",") if x.strip())
+
+
+def fmt(x, spec=".4g"):
+    return "—" if x is None or not np.isfinite(x) else format(x, spec)
