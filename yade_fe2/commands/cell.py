@@ -5,6 +5,7 @@ Examples::
     yade-fe2 cell biaxial --cell cell.npz --axial-strain 0.10 --steps 100 --out gem --json
     yade-fe2 cell consolidate --cell cell.npz --pressure 3e5 --save-cell cell300.npz
     yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
+    yade-fe2 cell micro out/cells/point_00007_step_0009.npz out/cells/point_00007_step_0010.npz --out micro.png
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
 ``yade-fe2 dem biaxial``), ``.png``, ``.json`` and the checkpoint ``.ckpt`` (``--resume``
@@ -61,6 +62,15 @@ def add_parser(sub):
     s.add_argument("--normal-stress", type=float, default=None, metavar="PA",
                    help="σn [Pa] held on yy, compression positive (default: constant volume)")
     s.set_defaults(run=run_shear)
+    m = csub.add_parser("micro", help="micro figures between two states of a cell (force chains, velocities)",
+                        description="Force chains of the later state, grain velocities, angular velocities "
+                        "and fluctuation velocities between two saved states of one cell (e.g. "
+                        "cells/point_P_step_A.npz and _step_B.npz of an FE² run), per step.")
+    m.add_argument("cells", nargs=2, metavar="CELL", help="the earlier and the later cell file (.npz)")
+    m.add_argument("--steps", type=int, default=1, help="steps between the two states (default 1)")
+    m.add_argument("--out", default="micro.png", help="PNG file to write (default micro.png)")
+    add_json_flag(m)
+    m.set_defaults(run=run_micro)
 
 
 def _setup(args):
@@ -160,3 +170,16 @@ def run_shear(args):
         print(f"  G = {s['shear_modulus'] / 1e6:.4g} MPa, peak |τ|/σn = {s['peak_shear_ratio']:.3f} "
               f"({s['peak_shear_friction_deg']:.1f}°), peak σ1/σ3 = {s['peak_stress_ratio']:.3f}  -> {res['files']['csv']}")
     return _report(s, res["files"])
+
+
+def run_micro(args):
+    from ..cell import Cell
+    from ..microplots import plot_micro
+
+    a, b = (Cell.load(p) for p in args.cells)
+    figs = plot_micro(a, b, args.out, steps=args.steps,
+                      title=f"{os.path.basename(args.cells[0])} -> {os.path.basename(args.cells[1])}")
+    if not args.json:
+        print(f"micro figures -> {args.out}: mean |v| {figs['mean_velocity']:.3g} m/step, mean fluctuation "
+              f"{figs['mean_fluctuation']:.3g} m/step, force chains along {figs['force_chain_direction_deg']:.1f}°")
+    return dict(figs, png=os.path.abspath(args.out))
