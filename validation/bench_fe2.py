@@ -1,0 +1,112 @@
+"""FE² benchmark against the peer's own 2D case (YADE FEMxDEM ``biaxialSmooth``).
+
+The peer's case: 50 mm × 100 mm, smooth platens, 8 × 16 elements with 2 × 2 Gauss points = 512
+cells of 400 disks, 100 load steps of Δε = 1e-3. Measured on this kind of machine (2 processes,
+2 cores; ``../shared/docs/peers.md``): about 92 s per load step, cells never checked for
+equilibrium, convergence test ‖du‖/‖u‖ < 1e-2.
+
+Ours at the same problem size: 8 × 16 Q4 (2 × 2 Gauss) = 512 GEM cells of 400 grains, every cell
+in static equilibrium to 1e-8 at every macro iteration, macro force residual 1e-6, 2 worker
+processes. The full run (hours for the peer) is measured on a reduced mesh with the same cells
+and extrapolated by the number of points, since the cells dominate the cost (the macro layer at
+full size is timed separately with an elastic law and added):
+
+    step time(512 cells) ≈ macro time per step(8×16) + cell time per step(reduced) × 512 / points
+
+Writes ``validation/results/bench_fe2.md`` / ``.json``; ``--quick`` runs a smaller reduced
+mesh and fewer steps. Where ``esys.escript`` (Debian's python3-escript) is importable, a reduced
+peer run is not attempted by this script: the peer's figure above is the baseline.
+"""
+import argparse
+import os
+import shutil
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+
+PEER_STEP_TIME = 92.0  # s per load step, biaxialSmooth on 2 processes here (peers.md)
+PEER_POINTS, PEER_GRAINS, PEER_STEPS = 512, 400, 100
+
+
+def run(out, law, mesh, steps, grains, workers, smooth=True):
+    from yade_fe2.fe2 import run_biaxial
+    from yade_fe2.fe2.biaxial import GemFactory
+
+    if os.path.isdir(out):
+        shutil.rmtree(out)
+    factory = GemFactory(1e5, grains=grains, seed=1) if law == "gem" else None
+    t0 = time.perf_counter()
+    summary = run_biaxial(out, law=law, factory=factory, sigma3=1e5, axial_strain=1e-3 * steps,
+                          steps=steps, mesh=mesh, element="q4", smooth=smooth, tol=1e-6,
+                          mode="processes" if workers > 1 else "serial", workers=workers,
+                          vtk=False, hdf5=False, plots=False, save_cells="none")
+    from yade_fe2.curves import read_curve
+
+    curve = read_curve(os.path.join(out, "curve.csv"))
+    wall = curve["wall_time"]
+    summary["total_time"] = time.perf_counter() - t0
+    summary["setup_time"] = float(wall[0])
+    summary["step_times"] = [float(b - a) for a, b in zip(wall[:-1], wall[1:])]
+    summary["iterations_per_step"] = [int(i) for i in curve["iterations"][1:]]
+    return summary
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="reduced mesh 1x2, 3 steps")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    mesh, steps = ("1x2", 3) if args.quick else ("2x4", 5)
+    work = os.path.join(C.WORK, "bench_fe2")
+    load = os.getloadavg()[0]
+
+    C.log(f"macro layer alone: 8x16 Q4, elastic law, {steps} steps")
+    macro = run(os.path.join(work, "macro"), "elastic", "8x16", steps, PEER_GRAINS, 1)
+    C.log(f"GEM cells: {mesh} Q4, {PEER_GRAINS}-grain cells, {steps} steps, {args.workers} workers")
+    gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers)
+
+    macro_step = sum(macro["step_times"]) / steps
+    gem_step = sum(gem["step_times"]) / steps
+    points = gem["points"]
+    solves = sum(gem["iterations_per_step"]) * points
+    per_solve = sum(gem["step_times"]) * args.workers / solves
+    full_step = macro_step + gem_step * PEER_POINTS / points
+    ratio = PEER_STEP_TIME / full_step
+    res = {"mesh": mesh, "points": points, "steps": steps, "workers": args.workers,
+           "macro_step_time_8x16": macro_step, "gem_step_time": gem_step,
+           "gem_iterations_per_step": gem["iterations_per_step"], "cell_solves": solves,
+           "time_per_cell_solve": per_solve, "setup_time": gem["setup_time"],
+           "extrapolated_step_time_512": full_step, "extrapolated_total_100_steps": full_step * PEER_STEPS,
+           "peer_step_time": PEER_STEP_TIME, "speedup": ratio, "load_average": load,
+           "build": C.solver_key()}
+    lines = [f"# FE² benchmark{' (quick)' if args.quick else ''}: the peer's biaxialSmooth size", "",
+             f"{time.strftime('%Y-%m-%d %H:%M')}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
+             f"GEM build {res['build']}. Smooth platens, σ3 = 0.1 MPa, Δε = 1e-3 per step, one "
+             f"{PEER_GRAINS}-grain cell (seed 1) at every point, cells to 1e-8, macro residual 1e-6, "
+             f"{args.workers} worker processes.", "",
+             C.md_table(["quantity", "value"], [
+                 ["reduced run", f"{mesh} Q4 = {points} cells, {steps} steps"],
+                 ["Newton iterations per step", " ".join(map(str, gem["iterations_per_step"]))],
+                 ["wall time per step (cells)", f"{gem_step:.2f} s"],
+                 ["time per cell solve (core-seconds)", f"{1e3 * per_solve:.1f} ms"],
+                 ["set-up: packing + consolidation", f"{gem['setup_time']:.1f} s"],
+                 ["macro layer alone, 8x16 Q4 (elastic law), per step", f"{macro_step:.3f} s"],
+                 ["extrapolated step, 512 cells", f"{full_step:.1f} s"],
+                 ["extrapolated 100 steps", f"{full_step * PEER_STEPS / 60:.1f} min"],
+                 ["peer (FEMxDEM biaxialSmooth, 2 processes, measured here)", f"{PEER_STEP_TIME:.0f} s per step"],
+                 ["speed-up over the peer", f"{ratio:.1f}x (goal 20x)"],
+             ]), "",
+             "The peer's cells are not in equilibrium when read and its Newton test is 1e-2 on "
+             "displacements; ours are in static equilibrium to 1e-8 at every iteration.", ""]
+    name = "bench_fe2_quick" if args.quick else "bench_fe2"
+    os.makedirs(C.RESULTS, exist_ok=True)
+    with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
+        f.write("\n".join(lines))
+    C.write_json(res, os.path.join(C.RESULTS, name + ".json"))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
