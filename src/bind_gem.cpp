@@ -72,9 +72,11 @@ void bind_gem(py::module_& m) {
         .def_readwrite("max_iter", &gem::SolveOptions::max_iter)
         .def_readwrite("regularization", &gem::SolveOptions::regularization)
         .def_readwrite("max_strain_iter", &gem::SolveOptions::max_strain_iter)
-        .def_readwrite("max_relax", &gem::SolveOptions::max_relax)
-        .def_readwrite("max_relaxations", &gem::SolveOptions::max_relaxations)
-        .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol);
+        .def_readwrite("newton_iter", &gem::SolveOptions::newton_iter)
+        .def_readwrite("ptc_tau0", &gem::SolveOptions::ptc_tau0)
+        .def_readwrite("ptc_reject", &gem::SolveOptions::ptc_reject)
+        .def_readwrite("ptc_max_move", &gem::SolveOptions::ptc_max_move)
+        .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
         .def_readonly("converged", &gem::SolveReport::converged)

@@ -1,4 +1,4 @@
-// Quasi-static GEM periodic cell: contact evaluation, exact Jacobian, Newton / LM solve and the
+// Quasi-static GEM periodic cell: contact evaluation, exact Jacobian, Newton / PTC solve and the
 // statically condensed homogenized tangent. See gem_cell.hpp for the formulation.
 #include "gem_cell.hpp"
 
@@ -231,10 +231,11 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     Eigen::SparseLU<SpMat, Eigen::COLAMDOrdering<int>> lu;
     SpMat K(ndof, ndof);
     const double reg = opts.regularization * law_.kn;
-    // Factorizes the stiffness K = -dF/du (+ regularization) at the trial state.
-    auto factorize = [&]() {
+    // Factorizes the stiffness K = -dF/du (+ regularization, + the diagonal `shift`) at the
+    // trial state.
+    auto factorize = [&](const VecX* shift) {
         K.setFromTriplets(trip_.begin(), trip_.end());
-        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg;
+        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + (shift ? (*shift)[a] : 0.0);
         K.makeCompressed();
         lu.analyzePattern(K);
         lu.factorize(K);
@@ -277,7 +278,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // backtracking; false if no step length reduces the residual (state left unchanged).
     auto newton_iteration = [&](const std::array<bool, 3>& mask) {
         ++rep.iterations;
-        if (!factorize()) return false;
+        if (!factorize(nullptr)) return false;
         VecX d_u(ndof);
         Vec3 d_e;
         newton_step(mask, d_u, d_e);
@@ -301,167 +302,117 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         rep.history.push_back(-rf);  // negative: the step was rejected
         return false;
     };
-    // One iteration of grain equilibrium at fixed strain in a trust region (Powell's dogleg
-    // between the Newton step and the steepest descent of |F|^2): floppy modes (rolling, grains
-    // held by sliding contacts) have next to no stiffness, and non-associated friction makes
-    // K non-symmetric, so neither a long Newton step nor a damped one is sure to help; the
-    // dogleg always is, for a small enough radius. False if the radius collapses.
-    double radius = 0.1 * (n_ ? r_.mean() : 1.0);
-    auto dogleg_iteration = [&]() {
-        ++rep.iterations;
-        if (!factorize()) return false;
-        VecX d_n(ndof);
+    // Pseudo-transient continuation (Kelley & Keyes 1998) on the grains and the stress-driven
+    // strains of `mask`, for where Newton's method stalls (a force chain buckles, a grain rolls
+    // off, contacts cycle between stick and slip): iterations (K + M/tau) d = F with full steps,
+    // M the Gershgorin bound of K's rows plus 2 (kn + kt). A small tau is implicit Euler of the
+    // overdamped dynamics M du/dt = F, which settles in a stable equilibrium; tau grows as the
+    // residual falls (switched evolution relaxation, tau <- tau |r_old| / |r_new|, at least x2
+    // and at most x10 per accepted step; shrinks with the same ratio when the residual rises), so
+    // that the iteration becomes Newton's method near the solution. A step that moves a grain
+    // more than ptc_max_move mean radii, raises the residual more than ptc_reject times, or
+    // whose matrix cannot be factorized is retried with tau / 4. When the residual has not
+    // reached a new low in ptc_stall steps at a large tau (contact states cycling under
+    // Newton-like steps), tau restarts from tau0. False when out of iterations, when tau
+    // collapses, or when grains move beyond the candidate margin (rep.needs_refresh).
+    auto ptc = [&](const std::array<bool, 3>& mask) {
+        const double tau0 = opts.ptc_tau0, tau_min = 1e-6 * tau0, tau_stall = 1e4 * tau0;
+        const double max_move = opts.ptc_max_move * (n_ ? r_.mean() : 1.0);
+        double tau = tau0;
+        double norm = std::sqrt(merit + rs * rs);
+        double best = norm;
+        int stalled = 0;
+        VecX shift(ndof), d_u(ndof);
         Vec3 d_e;
-        newton_step(no_mask, d_n, d_e);
-        const VecX s = K.transpose() * force_;
-        const VecX Ks = K * s;
-        const VecX d_c = (s.squaredNorm() / std::max(Ks.squaredNorm(), 1e-300)) * s;
-        const double nn = d_n.norm(), nc = d_c.norm();
-        const VecX du_old = du_;
-        const double merit_old = merit;
-        const double floor = 1e-10 * (n_ ? r_.mean() : 1.0);
-        while (radius > floor) {
-            VecX d;
-            if (nn <= radius) {
-                d = d_n;
-            } else if (nc >= radius) {
-                d = (radius / nc) * d_c;
-            } else {
-                const VecX w = d_n - d_c;
-                const double a = w.squaredNorm(), b = 2.0 * d_c.dot(w), c = nc * nc - radius * radius;
-                const double beta = (-b + std::sqrt(b * b - 4.0 * a * c)) / (2.0 * a);
-                d = d_c + beta * w;
-            }
-            du_ = du_old + d;
-            evaluate(true);
-            measure();
-            if (merit < merit_old) {
-                if (d.norm() >= 0.99 * radius) radius *= 2.0;
-                rep.history.push_back(rf);
-                return true;
-            }
-            radius = 0.25 * std::min(radius, d.norm());
-        }
-        radius = 0.1 * (n_ ? r_.mean() : 1.0);
-        du_ = du_old;
-        evaluate(true);
-        measure();
-        rep.history.push_back(-rf);
-        return false;
-    };
-    // Dynamic relaxation of the grains at fixed macro strain, with kinetic damping, for where
-    // Newton's method fails (a force chain buckles, a grain rolls off): explicit pseudo-dynamics
-    // with Gershgorin masses (stable at unit time step, with room for new contacts), velocities
-    // zeroed at every kinetic-energy peak, until the relative unbalanced force is below `goal`.
-    auto relax = [&](double goal) {
-        VecX mass, vel = VecX::Zero(ndof);
-        double ke_prev = 0.0;
-        for (int it = 0; it < opts.max_relax && rf >= goal; ++it) {
-            if (it % 20 == 0) {
-                if (it) evaluate(true);
-                compute_closing_bound();
-                if (closing_bound_ >= margin_) return false;  // beyond the candidates
-                mass = VecX::Constant(ndof, 2.0 * (law_.kn + law_.kt));
-                for (const auto& tr : trip_) mass[tr.row()] += std::abs(tr.value());
-            }
-            vel += force_.cwiseQuotient(mass);
-            du_ += vel;
-            evaluate(false);
-            measure();
-            ++rep.damped_iterations;
-            const double ke = vel.dot(mass.cwiseProduct(vel));
-            if (ke < ke_prev) {
-                vel.setZero();
-                ke_prev = 0.0;
-            } else {
-                ke_prev = ke;
-            }
-        }
-        evaluate(true);
-        measure();
-        return true;
-    };
-    // Static equilibrium of the grains at the current macro strain: Newton, and relaxation
-    // rounds of decreasing goal wherever Newton stalls.
-    auto equilibrate = [&]() {
-        int relaxations = 0;
-        while (rf >= opts.tol) {
+        while (!(rf < opts.tol && rs < opts.tol)) {
             if (rep.iterations >= opts.max_iter) return false;
-            if (dogleg_iteration()) continue;
-            if (relaxations >= opts.max_relaxations) return false;
-            if (!relax(std::max(0.5 * opts.tol, opts.relax_tol * std::pow(1e-2, relaxations++)))) {
-                rep.needs_refresh = true;
+            ++rep.iterations;
+            ++rep.damped_iterations;
+            shift.setConstant(2.0 * (law_.kn + law_.kt));
+            for (const auto& tr : trip_) shift[tr.row()] += std::abs(tr.value());
+            shift /= tau;
+            bool accepted = false;
+            double norm_new = norm;
+            if (factorize(&shift)) {
+                newton_step(mask, d_u, d_e);
+                double move = 0.0;
+                for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+                if (move <= max_move) {
+                    const VecX du_old = du_;
+                    const Vec3 e_old = e_;
+                    du_ += d_u;
+                    e_ += d_e;
+                    evaluate(true);
+                    measure();
+                    norm_new = std::sqrt(merit + rs * rs);
+                    accepted = std::isfinite(norm_new) && norm_new <= opts.ptc_reject * norm;
+                    if (!accepted) {
+                        du_ = du_old;
+                        e_ = e_old;
+                        evaluate(true);
+                        measure();
+                    }
+                }
+            }
+            if (!accepted) {
+                rep.history.push_back(-rf);  // negative: the step was rejected
+                tau *= 0.25;
+                if (tau < tau_min) return false;
+                continue;
+            }
+            rep.history.push_back(rf);
+            compute_closing_bound();
+            if (closing_bound_ >= margin_) {
+                rep.needs_refresh = true;  // beyond the candidates: YADE must refresh them
                 return false;
+            }
+            const double ratio = norm / std::max(norm_new, 1e-300);
+            tau *= ratio < 1.0 ? ratio : std::clamp(ratio, 2.0, 10.0);
+            norm = norm_new;
+            if (norm < best) {
+                best = norm;
+                stalled = 0;
+            } else if (++stalled >= opts.ptc_stall && tau > tau_stall) {
+                tau = tau0;
+                stalled = 0;
             }
         }
         return true;
     };
 
     bool ok = false;
-    const bool mixed = stress_mask != no_mask;
-    auto finish = [&]() {
-        rep.residual = rf;
-        rep.stress_residual = rs;
-        trial_valid_ = false;
-        return rep;
-    };
     // Monolithic Newton on grains and stress-driven strains together (the fast path).
+    const int newton_budget = std::min(opts.max_iter, opts.newton_iter);
     while (true) {
         if (rf < opts.tol && rs < opts.tol) {
             ok = true;
             break;
         }
-        if (rep.iterations >= opts.max_iter || !newton_iteration(stress_mask)) break;
+        if (rep.iterations >= newton_budget || !newton_iteration(stress_mask)) break;
     }
-    if (!ok && !mixed) ok = equilibrate();
-    if (rep.needs_refresh) return finish();
-    if (!ok && mixed) {
-        // Nested: equilibrate the grains at fixed strain, then correct the stress-driven strains
-        // with the condensed tangent, halving the correction while it does not reduce the
-        // stress error.
-        ok = true;
-        while (ok && rs >= opts.tol) {
-            if (!(ok = equilibrate())) break;
-            if (rs < opts.tol) break;
-            if (!(ok = factorize()) || rep.iterations >= opts.max_iter) {
-                ok = false;
-                break;
-            }
-            VecX d_u(ndof);
-            Vec3 d_e;
-            newton_step(stress_mask, d_u, d_e);
-            const VecX du_old = du_;
-            const Vec3 e_old = e_;
-            const double rs_old = rs;
-            bool reduced = false;
-            for (double alpha = 1.0; alpha >= 1.0 / 64 && !reduced; alpha *= 0.5) {
-                du_ = du_old + alpha * d_u;
-                e_ = e_old + alpha * d_e;
-                evaluate(true);
-                measure();
-                if (!(ok = equilibrate())) break;
-                reduced = rs < rs_old;
-            }
-            if (ok && !reduced) {
-                ok = false;
-                rep.message = "stress targets cannot be reached: the cell has no stiffness left";
-            }
-        }
-        ok = ok && rf < opts.tol && rs < opts.tol;
-        if (rep.needs_refresh) return finish();
+    if (!ok) {
+        // The continuation starts again from the committed state: the damped path from there,
+        // not Newton's last jump, decides which equilibrium the cell settles in.
+        du_.setZero();
+        e_ = de;
+        evaluate(true);
+        measure();
+        ok = ptc(stress_mask);
     }
 
     if (ok) {
-        if (!factorize()) throw std::runtime_error("singular cell stiffness at the converged state");
+        if (!factorize(nullptr))
+            throw std::runtime_error("singular cell stiffness at the converged state");
         VecX tmp_u(ndof);
         Vec3 tmp_e;
         tangent_ = newton_step(no_mask, tmp_u, tmp_e);
         compute_closing_bound();
         rep.converged = true;
         rep.needs_refresh = closing_bound_ >= margin_;
-    } else if (rep.message.empty()) {
-        rep.message = "no equilibrium within " + std::to_string(rep.iterations) + " Newton and " +
-                      std::to_string(rep.damped_iterations) + " relaxation iterations";
+    } else if (rep.message.empty() && !rep.needs_refresh) {
+        rep.message = "no equilibrium within " + std::to_string(rep.iterations - rep.damped_iterations) +
+                      " Newton and " + std::to_string(rep.damped_iterations) +
+                      " pseudo-transient iterations";
     }
     rep.residual = rf;
     rep.stress_residual = rs;

@@ -6,8 +6,10 @@
 // x = (I + dE) x0 + du, the cell as H = (I + dE) H0. Contacts are linear springs kn, kt with
 // Coulomb friction and cohesion (tension cut-off, broken for good), forces evaluated from the
 // committed state with a return mapping. Static equilibrium is solved by Newton's method on
-// the exact Jacobian and a line search; where a Newton step fails (force chains buckling), a
-// dynamic relaxation with kinetic damping carries the cell to the next stable state.
+// the exact Jacobian and a line search; where Newton stalls (force chains buckling, grains
+// rolling, contacts cycling between stick and slip), pseudo-transient continuation (implicit
+// Euler of overdamped dynamics with a growing pseudo time step, which ends as Newton) carries
+// the cell to the next stable state.
 //
 // Sign conventions follow yade_fe2/cell.py: (fn, ft) is the force on grain i by grain j in the
 // (n, t) frame, n from i to the image of j, fn < 0 in compression; stresses tension-positive in
@@ -51,23 +53,25 @@ enum Status : int { Open = 0, Stick = 1, Slip = 2 };
 
 struct SolveOptions {
     double tol = 1e-8;          // relative unbalanced force and stress-control tolerance
-    int max_iter = 100;         // Newton iterations of one solve
+    int max_iter = 200;         // Newton and pseudo-transient iterations of one solve
+    int newton_iter = 25;       // Newton iterations before pseudo-transient continuation
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
-    int max_relax = 3000;           // dynamic relaxation iterations of one relaxation
-    int max_relaxations = 3;        // relaxations in one solve
-    double relax_tol = 1e-4;        // relaxation hands back to Newton below this residual
+    double ptc_tau0 = 1.0;      // initial pseudo time step (M / tau0 ~ the stiffness)
+    double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
+    double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
+    int ptc_stall = 10;         // steps without a new low residual before tau restarts
 };
 
 struct SolveReport {
     bool converged = false;
     bool needs_refresh = false;  // grains moved beyond the candidate margin
     int iterations = 0;
-    int damped_iterations = 0;   // dynamic relaxation iterations (where Newton failed)
+    int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;
     std::string message;
-    std::vector<double> history;  // relative unbalanced force after each Newton iteration
+    std::vector<double> history;  // relative unbalanced force after each iteration (< 0: rejected)
 };
 
 class Cell {

@@ -6,7 +6,7 @@ iteration against one sparse factorization as the cell grows.
 
 1. One 200-grain cell (pack seed 1), drained biaxial by GEM to 10 % axial strain in 100 steps at
    tol 1e-8 (:func:`yade_fe2.elementtests.biaxial`): wall time, Newton iterations per step,
-   damped relaxation iterations, time per solve (the C++ ``solve`` calls, timed from Python),
+   pseudo-transient (PTC) iterations, time per solve (the C++ ``solve`` calls, timed from Python),
    time in YADE candidate refreshes (:func:`yade_fe2.collider.candidate_pairs`, wrapped).
 2. YADE DEM (:func:`yade_fe2.dem.biaxial`) on the same cell to the same strain at a halving
    sequence of inertial numbers; the rate at which halving changes the stress ratio by < 1 % up
@@ -226,15 +226,15 @@ def main(argv=None):
         ("wall time of the steps", f"{st.sum():.2f} s ({st[:len(pre)].sum():.2f} s up to the first peak at step {k_peak}, "
                                     f"{st[len(pre):].sum():.2f} s after)"),
         ("time per step: median / max", f"{1e3 * np.median(st):.1f} ms / {st.max():.2f} s"),
-        ("Newton iterations per step: mean / max", f"{it.mean():.1f} / {it.max()}"),
+        ("iterations (Newton + PTC) per step: mean / max", f"{it.mean():.1f} / {it.max()}"),
         ("  up to the peak / after", f"{np.mean([s['iterations'] for s in pre]):.1f} / "
                                      f"{np.mean([s['iterations'] for s in post]) if post else float('nan'):.1f}"),
-        ("damped relaxation iterations: total / steps with any", f"{damped.sum()} / {np.count_nonzero(damped)} of {len(log)}"),
+        ("pseudo-transient (PTC) iterations: total / steps with any", f"{damped.sum()} / {np.count_nonzero(damped)} of {len(log)}"),
         ("  per step: up to the peak / after", f"{np.mean([s['damped'] for s in pre]):.0f} / "
                                                 f"{np.mean([s['damped'] for s in post]) if post else float('nan'):.0f}"),
         ("substeps (halvings) total", f"{sum(s['substeps'] for s in log)} for {len(log)} steps"),
         ("core solve calls / time in them", f"{solves} / {solve_t:.2f} s ({1e3 * solve_t / max(solves, 1):.2f} ms per solve)"),
-        ("time per Newton iteration (steps without relaxation)", f"{1e3 * per_newton:.3f} ms"),
+        ("time per Newton iteration (steps without PTC)", f"{1e3 * per_newton:.3f} ms"),
         ("YADE candidate refreshes (in steps) / time", f"{refreshes} / {refresh_t:.3f} s "
                                                        f"({1e3 * refresh_t / max(refreshes, 1):.1f} ms each)"),
         ("  initial refresh + consolidation (row 0)", f"{prep['refresh_time']:.3f} s refresh, {prep['time']:.3f} s total"),

@@ -9,7 +9,7 @@
 Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
 :func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
 folder ``out``, and returns ``{"curve", "summary", "steps", "files", "gem"}``: ``steps`` is the
-per-step solver log (iterations, damped relaxation iterations, substeps, candidate refreshes,
+per-step solver log (iterations, pseudo-transient iterations among them, substeps, candidate refreshes,
 wall time of the step), ``gem`` the final :class:`~yade_fe2.gem.GemCell`.
 
 Rows: row 0 is the converged start of the test (after the consolidation to σ3 that precedes a

@@ -7,11 +7,16 @@ converged state with the current stick / slip status:
 ``C = dΣ/dE = Ce - Cs K⁻¹ B`` (Voigt, engineering shear; see ``src/gem_cell.hpp``).
 
 Each step starts from the committed state, so a trial step can be repeated with another
-increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it. A step that does
-not converge is cut in halves (up to ``options.max_cuts`` times); where Newton's method fails
-(force chains buckling, grains rolling off), a damped relaxation of the cell takes over and the
-report says so. A step that still fails raises :class:`~yade_fe2.errors.ConvergenceError`
-carrying the committed cell and the residual: an unconverged stress is never returned.
+increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it. Equilibrium is
+found by Newton's method on the exact Jacobian with a line search (grains and stress-driven
+strains together); where it stalls (force chains buckling, grains rolling off, contacts cycling
+between stick and slip), pseudo-transient continuation restarts from the committed state:
+iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
+in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
+falling residual (``damped_iterations`` counts them). A step that does not converge is cut in
+halves (up to ``options.max_cuts`` times); one that still fails raises
+:class:`~yade_fe2.errors.ConvergenceError` carrying the committed cell and the residual: an
+unconverged stress is never returned.
 
 Candidate pairs come from YADE's periodic collider (:mod:`yade_fe2.collider`) and are refreshed
 only when grains have moved further than the margin allows.
@@ -39,7 +44,9 @@ class SolverOptions:
         Equilibrium tolerance: max unbalanced force (and moment / radius) over the mean contact
         force, and the relative error of stress targets.
     max_iter : int
-        Iterations of one solve before the step is cut.
+        Iterations (Newton and pseudo-transient) of one solve before the step is cut.
+    newton_iter : int
+        Newton iterations of one solve before pseudo-transient continuation takes over.
     max_cuts : int
         How many times a failing step may be halved (``2**max_cuts`` substeps at most).
     margin : float
@@ -47,29 +54,27 @@ class SolverOptions:
         a candidate; candidates are refreshed once grains may have closed it.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
-    relax_depth : int
-        Step cuts made by Newton's method alone before dynamic relaxation may help
-        (0: relax at once).
     """
 
     tol: float = 1e-8
-    max_iter: int = 100
+    max_iter: int = 200
+    newton_iter: int = 25
     max_cuts: int = 8
     margin: float = 0.25
     regularization: float = 1e-10
-    relax_depth: int = 2
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
             raise InputError(f"tolerance must be in (0, 1), got {self.tol!r}")
-        if self.max_iter < 1 or self.max_cuts < 0:
-            raise InputError("max_iter must be >= 1 and max_cuts >= 0")
+        if self.max_iter < 1 or self.newton_iter < 0 or self.max_cuts < 0:
+            raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
 
     def core(self):
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
+        o.newton_iter = self.newton_iter
         return o
 
 
@@ -86,7 +91,8 @@ class StepResult:
     strain_increment : (3,) array
         Macro strain increment of the step (stress-driven components solved for).
     iterations, damped_iterations : int
-        Equilibrium iterations in all substeps, and how many needed damped relaxation.
+        Equilibrium iterations (one sparse factorization each) in all substeps, and how many of
+        them were pseudo-transient continuation (where Newton's method stalled).
     residual : float
         Final relative unbalanced force.
     substeps, refreshes : int
@@ -227,30 +233,15 @@ class GemCell:
         self.refreshes += 1
 
     # -- solving ------------------------------------------------------------------------------
-    def _solve_once(self, core, de, mask, target, result, relax):
-        """One solve from ``core``'s committed state, refreshing candidates if needed.
-
-        With ``relax=False`` the solve gives up where Newton's method stalls (cheaper than
-        relaxing: a halved step usually converges by Newton alone); an integer ``relax`` lets
-        dynamic relaxation run ``2**relax`` times its default length.
-        """
+    def _solve_once(self, core, de, mask, target, result):
+        """One solve from ``core``'s committed state, refreshing candidates if needed."""
         opts = self.options.core()
-        if relax is False:
-            opts.max_relaxations = 0
-        else:
-            # deeper cuts are closer to a collapse: give the relaxation more room
-            opts.max_relax = min(opts.max_relax * 2 ** relax, 100_000)
         max_margin = 2.0 * float(np.mean(self._core.radii))  # one mean diameter
         for _ in range(6):
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
             result.damped_iterations += rep.damped_iterations
             result.residual = rep.residual
-            if rep.converged and rep.damped_iterations:
-                result.messages.append(
-                    f"dynamic relaxation used ({rep.damped_iterations} iterations besides "
-                    f"{rep.iterations} Newton iterations): the cell passed an instability"
-                )
             bound = core.closing_bound
             if not rep.needs_refresh or bound > max_margin:
                 return rep
@@ -263,8 +254,7 @@ class GemCell:
 
         ``failed`` is the report of a solve of this very step that already failed.
         """
-        relax = depth - self.options.relax_depth if depth >= self.options.relax_depth else False
-        rep = failed or self._solve_once(core, de, mask, t1, result, relax)
+        rep = failed or self._solve_once(core, de, mask, t1, result)
         if rep.converged:
             result.strain_increment = result.strain_increment + np.array(core.strain_increment)
             return
@@ -304,7 +294,7 @@ class GemCell:
             raise InputError("strain increments and stress targets must be finite numbers")
         result = StepResult(np.zeros(3), np.zeros((3, 3)), np.zeros(3))
         core = self._core
-        rep = self._solve_once(core, de, mask, target, result, 0 if self.options.relax_depth == 0 else False)
+        rep = self._solve_once(core, de, mask, target, result)
         if rep.converged:
             result.strain_increment = np.array(core.strain_increment)
         else:
