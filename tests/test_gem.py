@@ -188,3 +188,23 @@ def test_unconverged_step_raises_with_state(packed60):
     with pytest.raises(ConvergenceError) as info:
         gem.step([0, -2e-2, 0], (True, False, True), [-2e5, 0, 0])
     assert info.value.state.n_grains == 60 and info.value.residual > 1e-12
+
+
+def test_post_peak_strain_driven_steps_converge_without_cuts(sheared):
+    """Past the peak, strain-driven steps (as FE² drives its cells) in which Newton's method
+    stalls are brought to equilibrium by pseudo-transient continuation, without step cuts (the
+    former dogleg + dynamic relaxation needed cuts on steps 6-8), to the tolerance checked
+    independently from the stored contact forces."""
+    gem = sheared.copy()
+    ptc = 0
+    for _ in range(8):
+        r = gem.step([4e-4, -1e-3, 0.0])
+        assert r.substeps == 1
+        assert r.residual < 1e-8
+        cell = gem.cell()
+        assert equilibrium_residual(cell) < 1e-8
+        c = cell.contacts
+        assert np.all(np.abs(c.ft) <= cell.material.tan_phi * np.abs(c.fn) * (1 + 1e-12))
+        ptc += r.damped_iterations
+    assert ptc > 0  # the continuation was needed
+    assert gem.stress[1] / gem.stress[0] < 2.8  # the stress ratio is falling: past the peak
