@@ -74,6 +74,7 @@ void bind_gem(py::module_& m) {
         .def_readwrite("max_strain_iter", &gem::SolveOptions::max_strain_iter)
         .def_readwrite("newton_iter", &gem::SolveOptions::newton_iter)
         .def_readwrite("ptc_tau0", &gem::SolveOptions::ptc_tau0)
+        .def_readwrite("ptc_mass", &gem::SolveOptions::ptc_mass)
         .def_readwrite("ptc_reject", &gem::SolveOptions::ptc_reject)
         .def_readwrite("ptc_max_move", &gem::SolveOptions::ptc_max_move)
         .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall);

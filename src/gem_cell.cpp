@@ -305,19 +305,20 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // Pseudo-transient continuation (Kelley & Keyes 1998) on the grains and the stress-driven
     // strains of `mask`, for where Newton's method stalls (a force chain buckles, a grain rolls
     // off, contacts cycle between stick and slip): iterations (K + M/tau) d = F with full steps,
-    // M the Gershgorin bound of K's rows plus 2 (kn + kt). A small tau is implicit Euler of the
+    // M = ptc_mass (kn + kt) on every degree of freedom. A small tau is implicit Euler of the
     // overdamped dynamics M du/dt = F, which settles in a stable equilibrium; tau grows as the
     // residual falls (switched evolution relaxation, tau <- tau |r_old| / |r_new|, at least x2
-    // and at most x10 per accepted step; shrinks with the same ratio when the residual rises), so
-    // that the iteration becomes Newton's method near the solution. A step that moves a grain
-    // more than ptc_max_move mean radii, raises the residual more than ptc_reject times, or
-    // whose matrix cannot be factorized is retried with tau / 4. When the residual has not
-    // reached a new low in ptc_stall steps at a large tau (contact states cycling under
-    // Newton-like steps), tau restarts from tau0. False when out of iterations, when tau
-    // collapses, or when grains move beyond the candidate margin (rep.needs_refresh).
+    // and at most x10 per accepted step; shrinks with the same ratio when the residual rises),
+    // so that the iteration becomes Newton's method near the solution. A step that moves a
+    // grain more than ptc_max_move mean radii, raises the residual more than ptc_reject times,
+    // or whose matrix cannot be factorized is retried with tau / 4. When the residual has not
+    // reached a new low in ptc_stall steps at a Newton-like tau (contact states cycling), tau
+    // restarts from tau0. False when out of iterations, when tau collapses, or when grains move
+    // beyond the candidate margin (rep.needs_refresh).
     auto ptc = [&](const std::array<bool, 3>& mask) {
-        const double tau0 = opts.ptc_tau0, tau_min = 1e-6 * tau0, tau_stall = 1e4 * tau0;
+        const double tau0 = opts.ptc_tau0, tau_min = 1e-6 * tau0, tau_newton = 1e4 * tau0;
         const double max_move = opts.ptc_max_move * (n_ ? r_.mean() : 1.0);
+        const double mass = opts.ptc_mass * (law_.kn + law_.kt);
         double tau = tau0;
         double norm = std::sqrt(merit + rs * rs);
         double best = norm;
@@ -328,9 +329,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             if (rep.iterations >= opts.max_iter) return false;
             ++rep.iterations;
             ++rep.damped_iterations;
-            shift.setConstant(2.0 * (law_.kn + law_.kt));
-            for (const auto& tr : trip_) shift[tr.row()] += std::abs(tr.value());
-            shift /= tau;
+            shift.setConstant(mass / tau);
             bool accepted = false;
             double norm_new = norm;
             if (factorize(&shift)) {
@@ -364,6 +363,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             compute_closing_bound();
             if (closing_bound_ >= margin_) {
                 rep.needs_refresh = true;  // beyond the candidates: YADE must refresh them
+                rep.message = "grains moved beyond the candidate margin";
                 return false;
             }
             const double ratio = norm / std::max(norm_new, 1e-300);
@@ -372,7 +372,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             if (norm < best) {
                 best = norm;
                 stalled = 0;
-            } else if (++stalled >= opts.ptc_stall && tau > tau_stall) {
+            } else if (++stalled >= opts.ptc_stall && tau > tau_newton) {
                 tau = tau0;
                 stalled = 0;
             }
@@ -409,7 +409,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         compute_closing_bound();
         rep.converged = true;
         rep.needs_refresh = closing_bound_ >= margin_;
-    } else if (rep.message.empty() && !rep.needs_refresh) {
+    } else if (rep.message.empty()) {
         rep.message = "no equilibrium within " + std::to_string(rep.iterations - rep.damped_iterations) +
                       " Newton and " + std::to_string(rep.damped_iterations) +
                       " pseudo-transient iterations";

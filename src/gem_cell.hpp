@@ -57,7 +57,8 @@ struct SolveOptions {
     int newton_iter = 25;       // Newton iterations before pseudo-transient continuation
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
-    double ptc_tau0 = 1.0;      // initial pseudo time step (M / tau0 ~ the stiffness)
+    double ptc_tau0 = 1.0;      // initial pseudo time step of the continuation
+    double ptc_mass = 8.0;      // pseudo mass of every degree of freedom [kn + kt]
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
     int ptc_stall = 10;         // steps without a new low residual before tau restarts

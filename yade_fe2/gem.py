@@ -233,9 +233,15 @@ class GemCell:
         self.refreshes += 1
 
     # -- solving ------------------------------------------------------------------------------
-    def _solve_once(self, core, de, mask, target, result):
-        """One solve from ``core``'s committed state, refreshing candidates if needed."""
+    def _solve_once(self, core, de, mask, target, result, depth=0):
+        """One solve from ``core``'s committed state, refreshing candidates if needed.
+
+        After ``depth`` step cuts the iteration budget is ``2**depth`` times larger (at most 16
+        times): a cut that still fails usually starts from a state that must collapse to the
+        next stable one, a long pseudo-transient path whatever the increment.
+        """
         opts = self.options.core()
+        opts.max_iter = self.options.max_iter * 2 ** min(depth, 4)
         max_margin = 2.0 * float(np.mean(self._core.radii))  # one mean diameter
         for _ in range(6):
             rep = core.solve(de, mask, target, opts)
@@ -254,7 +260,7 @@ class GemCell:
 
         ``failed`` is the report of a solve of this very step that already failed.
         """
-        rep = failed or self._solve_once(core, de, mask, t1, result)
+        rep = failed or self._solve_once(core, de, mask, t1, result, depth)
         if rep.converged:
             result.strain_increment = result.strain_increment + np.array(core.strain_increment)
             return
