@@ -52,6 +52,9 @@ class SolverOptions:
     margin : float
         Candidate margin as a fraction of the mean grain diameter: every pair closer than this is
         a candidate; candidates are refreshed once grains may have closed it.
+    max_margin : float
+        Largest margin (mean diameters) a refresh may widen it to when grains move far in one
+        solve (a collapse past the peak); a solve that needs more fails.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
     """
@@ -61,6 +64,7 @@ class SolverOptions:
     newton_iter: int = 25
     max_cuts: int = 8
     margin: float = 0.25
+    max_margin: float = 3.0
     regularization: float = 1e-10
 
     def __post_init__(self):
@@ -70,6 +74,8 @@ class SolverOptions:
             raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
+        if not self.max_margin >= self.margin:
+            raise InputError(f"max_margin must be >= margin, got {self.max_margin!r}")
 
     def core(self):
         o = _core.SolveOptions()
@@ -242,7 +248,7 @@ class GemCell:
         """
         opts = self.options.core()
         opts.max_iter = self.options.max_iter * 2 ** min(depth, 4)
-        max_margin = 2.0 * float(np.mean(self._core.radii))  # one mean diameter
+        max_margin = self.options.max_margin * 2.0 * float(np.mean(self._core.radii))
         for _ in range(6):
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
