@@ -77,7 +77,8 @@ void bind_gem(py::module_& m) {
         .def_readwrite("ptc_mass", &gem::SolveOptions::ptc_mass)
         .def_readwrite("ptc_reject", &gem::SolveOptions::ptc_reject)
         .def_readwrite("ptc_max_move", &gem::SolveOptions::ptc_max_move)
-        .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall);
+        .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall)
+        .def_readwrite("predictor", &gem::SolveOptions::predictor);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
         .def_readonly("converged", &gem::SolveReport::converged)
@@ -112,6 +113,7 @@ void bind_gem(py::module_& m) {
         .def_property_readonly("trial_ft", &gem::Cell::trial_ft)
         .def_property_readonly("trial_bonded", &gem::Cell::trial_bonded)
         .def_property_readonly("unbalanced", &gem::Cell::unbalanced)
+        .def_property("predictor", &gem::Cell::predictor, &gem::Cell::set_predictor)
         .def_property_readonly("closing_bound", &gem::Cell::closing_bound)
         .def_property_readonly("hsize", &gem::Cell::hsize)
         .def_property_readonly("centres", &gem::Cell::centres)

@@ -197,7 +197,13 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     const int ndof = 3 * n_;
     // Force scale of an unloaded cell: below it, unbalanced forces are round-off.
     const double tiny_force = law_.kn * (n_ ? r_.mean() : 1.0) * 1e-6;
-    du_.setZero(ndof);
+    if (opts.predictor >= 1 && trial_valid_ && trial_predictor_.rows() == ndof &&
+        (de - e_).norm() <= 0.5 * de.norm())
+        du_ += trial_predictor_ * (de - e_);
+    else if (opts.predictor >= 2 && predictor_.rows() == ndof)
+        du_ = predictor_ * de;
+    else
+        du_.setZero(ndof);
     e_ = de;
     evaluate(true);
     const std::array<bool, 3> no_mask = {false, false, false};
@@ -241,6 +247,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         lu.factorize(K);
         return lu.info() == Eigen::Success;
     };
+    MatX kinv_b;  // K^-1 B of the last newton_step
     // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
     // the components in `mask` driven to their targets (the others keep their strain).
     auto newton_step = [&](const std::array<bool, 3>& mask, VecX& d_u, Vec3& d_e) {
@@ -248,6 +255,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         rhs.col(0) = force_;
         rhs.rightCols(3) = B_;
         const MatX X = lu.solve(rhs);
+        kinv_b = X.rightCols(3);
         const Mat3 Chat = Ce_ - Cs_ * X.rightCols(3);
         const Vec3 sF = Cs_ * X.col(0);
         d_e.setZero();
@@ -406,6 +414,17 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         VecX tmp_u(ndof);
         Vec3 tmp_e;
         tangent_ = newton_step(no_mask, tmp_u, tmp_e);
+        // Grains held by fewer than two contacts have undetermined (regularized) fluctuations:
+        // they are not predicted.
+        trial_predictor_ = -kinv_b;
+        std::vector<int> held(n_, 0);
+        for (std::size_t c = 0; c < pairs_.size(); ++c)
+            if (status_[c] != Open) {
+                ++held[pairs_[c].i];
+                ++held[pairs_[c].j];
+            }
+        for (int a = 0; a < n_; ++a)
+            if (held[a] < 2) trial_predictor_.middleRows(3 * a, 3).setZero();
         compute_closing_bound();
         rep.converged = true;
         rep.needs_refresh = closing_bound_ >= margin_;
@@ -418,6 +437,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     rep.stress_residual = rs;
     trial_valid_ = ok;
     return rep;
+}
+
+void Cell::set_predictor(const MatX& p) {
+    if (p.size() != 0 && (p.rows() != 3 * n_ || p.cols() != 3))
+        throw std::invalid_argument("the predictor must be (3N, 3) or empty");
+    predictor_ = p;
 }
 
 void Cell::commit() {
@@ -440,6 +465,7 @@ void Cell::commit() {
     }
     du_.setZero();
     e_.setZero();
+    predictor_ = trial_predictor_;
     trial_valid_ = false;
 }
 

@@ -62,6 +62,8 @@ struct SolveOptions {
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
     int ptc_stall = 10;         // steps without a new low residual before tau restarts
+    int predictor = 1;          // Newton's start: 0 affine, 1 warm from the last converged
+                                // solve of the step, 2 also the committed dU/dE (Cell::solve)
 };
 
 struct SolveReport {
@@ -90,7 +92,11 @@ public:
 
     // Solves one step from the committed state. Components k with stress_mask[k] are driven to
     // target[k] (Pa); the others take the strain increment de[k]. de of stress-driven components
-    // is the initial guess.
+    // is the initial guess. With opts.predictor >= 1, Newton starts from the fluctuation predicted
+    // by the last converged solve of this step (its fluctuation plus its dU/dE times the change
+    // of increment, if that change is at most half the increment: the macro Newton iterations
+    // of FE²); else, with opts.predictor == 2, from the committed dU/dE times de; else from the
+    // affine state.
     SolveReport solve(const Vec3& de, const std::array<bool, 3>& stress_mask, const Vec3& target,
                       const SolveOptions& opts);
     // Accepts the last converged solve as the committed state.
@@ -106,6 +112,10 @@ public:
     const VecX& trial_ft() const { return ft_; }
     const std::vector<char>& trial_bonded() const { return bonded_; }
     VecX unbalanced() const { return force_; }
+    // dU/dE = -K^-1 B (3N x 3) of the committed state (empty before the first commit), the
+    // fluctuation predictor of a step. Part of the committed state (saved with it).
+    const MatX& predictor() const { return predictor_; }
+    void set_predictor(const MatX& p);
 
     // Committed state.
     const Mat2& hsize() const { return H_; }
@@ -150,6 +160,8 @@ private:
     MatX Cs_;             // dSigma/du (3 x 3N)
     Mat3 Ce_ = Mat3::Zero();  // dSigma/de
     Mat3 tangent_ = Mat3::Zero();
+    MatX predictor_;        // committed dU/dE
+    MatX trial_predictor_;  // dU/dE of the last converged solve
     bool trial_valid_ = false;
 };
 

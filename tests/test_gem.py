@@ -208,3 +208,18 @@ def test_post_peak_strain_driven_steps_converge_without_cuts(sheared):
         ptc += r.damped_iterations
     assert ptc > 0  # the continuation was needed
     assert gem.stress[1] / gem.stress[0] < 2.8  # the stress ratio is falling: past the peak
+
+
+def test_warm_start_of_repeated_trials(packed60):
+    """FE² Newton iterations repeat a step's trial with a slightly different increment: the warm
+    start (the last trial corrected by its dU/dE) needs fewer iterations and finds the same
+    equilibrium as a cold start (measured: 1 iteration against 6, stresses equal to 2e-15)."""
+    de = np.array([1.5e-4, -1e-3, 0.0])
+    warm = GemCell(packed60, SolverOptions(predictor=1))
+    cold = GemCell(packed60, SolverOptions(predictor=0))
+    warm.trial(de)
+    rw = warm.trial(de * (1 + 1e-4))
+    rc = cold.trial(de * (1 + 1e-4))
+    assert rw.iterations <= 2 < rc.iterations
+    np.testing.assert_allclose(rw.stress, rc.stress, rtol=0, atol=1e-9 * abs(rc.stress).max())
+    np.testing.assert_allclose(rw.tangent, rc.tangent, rtol=0, atol=1e-7 * abs(rc.tangent).max())

@@ -57,6 +57,12 @@ class SolverOptions:
         solve (a collapse past the peak); a solve that needs more fails.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
+    predictor : int
+        Where Newton starts: 0 the affine state; 1 (default) the last converged trial of the
+        same step corrected by its ``dU/dE`` for the change of increment, when that change is at
+        most half the increment (FE² Newton iterations); 2 also, for a step's first trial, the
+        committed ``dU/dE`` times the increment (fewer iterations before the peak, but a
+        different, not more robust, path after it).
     """
 
     tol: float = 1e-8
@@ -66,6 +72,7 @@ class SolverOptions:
     margin: float = 0.25
     max_margin: float = 3.0
     regularization: float = 1e-10
+    predictor: int = 1
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
@@ -74,13 +81,15 @@ class SolverOptions:
             raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
+        if self.predictor not in (0, 1, 2):
+            raise InputError(f"predictor must be 0, 1 or 2, got {self.predictor!r}")
         if not self.max_margin >= self.margin:
             raise InputError(f"max_margin must be >= margin, got {self.max_margin!r}")
 
     def core(self):
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
-        o.newton_iter = self.newton_iter
+        o.newton_iter, o.predictor = self.newton_iter, int(self.predictor)
         return o
 
 
@@ -199,7 +208,7 @@ class GemCell:
         p = self._core.pairs()
         return {
             "cell": self.cell(), "options": self.options, "pairs": p, "margin": self._core.margin,
-            "refreshes": self.refreshes, "stress": self._stress,
+            "refreshes": self.refreshes, "stress": self._stress, "predictor": np.array(self._core.predictor),
         }
 
     def __setstate__(self, state):
@@ -211,6 +220,7 @@ class GemCell:
         p = state["pairs"]
         self._core.set_pairs(p["i"], p["j"], p["shift"], p["fn"], p["ft"], p["bonded"], p["active"])
         self._core.set_margin(state["margin"])
+        self._core.predictor = state["predictor"]
         self.refreshes, self._stress, self._trial = state["refreshes"], state["stress"], None
 
     # -- candidates ---------------------------------------------------------------------------
