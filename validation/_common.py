@@ -206,3 +206,50 @@ def parse_floats(text):
 
 def fmt(x, spec=".4g"):
     return "—" if x is None or not np.isfinite(x) else format(x, spec)
+
+
+def pinned_solver_tree(commit=None):
+    """A private build of the package at a git commit, under validation/work/solver_<sha>/.
+
+    The studies of issue 5 pin their solver this way: other engineers rebuild the working tree's
+    extension in place while they run, which would mix solver builds within one study. The
+    commit is ``commit``, else ``$VALIDATION_SOLVER``, else HEAD; ``worktree`` uses the working
+    tree as it is. The tree is extracted by ``git archive`` and built once (about 1 minute)."""
+    import subprocess
+
+    commit = commit or os.environ.get("VALIDATION_SOLVER", "HEAD")
+    if commit == "worktree":
+        return None
+    root = os.path.dirname(HERE)
+    sha = subprocess.run(["git", "-C", root, "rev-parse", "--short", commit], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    tree = os.path.join(WORK, f"solver_{sha}")
+    ok = os.path.join(tree, ".built")
+    if not os.path.exists(ok):
+        log(f"building the solver of commit {sha} in {tree} (once) ...")
+        os.makedirs(tree, exist_ok=True)
+        files = [f for f in ("setup.py", "setup.cfg", "pyproject.toml", "src", "yade_fe2")
+                 if subprocess.run(["git", "-C", root, "cat-file", "-e", f"{sha}:{f}"]).returncode == 0]
+        archive = subprocess.run(["git", "-C", root, "archive", sha, *files], capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", tree], input=archive, check=True)
+        subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=tree, check=True,
+                       stdout=subprocess.DEVNULL)
+        open(ok, "w").close()
+    return tree, sha
+
+
+def pin_solver(commit=None):
+    """Put the pinned solver tree (:func:`pinned_solver_tree`) first on sys.path, before yade_fe2
+    is imported; sets ``$VALIDATION_SOLVER`` to its sha so child processes use the same. Returns
+    the sha (or "worktree")."""
+    got = pinned_solver_tree(commit)
+    if got is None:
+        os.environ["VALIDATION_SOLVER"] = "worktree"
+        return "worktree"
+    tree, sha = got
+    if "yade_fe2" in sys.modules and not sys.modules["yade_fe2"].__file__.startswith(tree):
+        raise RuntimeError(f"yade_fe2 already imported from {sys.modules['yade_fe2'].__file__}, not {tree}")
+    if tree not in sys.path:
+        sys.path.insert(0, tree)
+    os.environ["VALIDATION_SOLVER"] = sha
+    return sha

@@ -11,7 +11,8 @@ axial strain (the lateral strain is dilative), so 1.6 % is "a bit beyond γmax =
 that does not reach it is reported. Figures per cell: E and ν (plane-strain isotropic, initial
 slope), σ1/σ3 at γmax = 2 % (interpolated in γmax). Per N: mean, coefficient of variation, the
 mean relative error |x − x̄_ref| / x̄_ref over the cells and the bias (x̄_N − x̄_ref) / x̄_ref
-against the mean of the largest N with at least two completed cells (the paper's 1600).
+against the mean of the largest N with at least two values of that quantity (the paper's 1600).
+Since many GEM tests stop before γmax = 2 %, σ1/σ3 at γmax = 1 % is given as well.
 
 Step-size check: the 200-grain cell of seed 1 is also run with half the step (0.05 %); the
 change of σ1/σ3 at γmax = 2 % is stated in the table (the study needs < 0.5 %).
@@ -47,7 +48,8 @@ PAPER = {  # §4, Figs. 9-12: (mean error, CoV) in words
     "poisson": "error < 10 % for all N; CoV ≈ 15 % for N ≤ 200, ≈ 10 % for N ≥ 400",
     "ratio": "error ≤ 1 % except N = 100; CoV ≤ 5 % for N ≥ 200",
 }
-QUANT = (("young", "E"), ("poisson", "ν"), ("ratio", "σ1/σ3 at γmax 2 %"))
+QUANT = (("young", "E"), ("poisson", "ν"), ("ratio", "σ1/σ3 at γmax 2 %"), ("ratio1", "σ1/σ3 at γmax 1 %"),
+         ("young_tangent", "E (initial tangent)"), ("poisson_tangent", "ν (initial tangent)"))
 
 
 def parse(argv=None):
@@ -64,6 +66,9 @@ def parse(argv=None):
                     help="stop a test after this many seconds of GEM [s] and keep its rows (reported); "
                          "default 120, quick 30")
     ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--one", help=argparse.SUPPRESS)   # internal: N,SEED,STEPS of one test, in this process
+    ap.add_argument("--solver", help="git commit of the solver (default $VALIDATION_SOLVER or HEAD, built "
+                    "privately under validation/work/; 'worktree': the working tree as it is)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     args.ns = args.ns or ((50, 100, 200) if args.quick else C.PAPER_NS)
@@ -99,6 +104,29 @@ def run_cell(n, seed, args, work, steps=None, label=""):
     if done is not None:
         C.log(f"GEM N = {n} seed {seed}{label}: cached")
         return done
+    if not args.one:
+        # in a child process, killed if one step outlasts the cap (the cap is checked between steps)
+        import subprocess
+
+        cmd = [sys.executable, os.path.abspath(__file__), "--one", f"{n},{seed},{steps}", "--tol", repr(args.tol),
+               "--axial-strain", repr(args.axial_strain), "--max-test-time", repr(args.max_test_time)]
+        t0 = time.perf_counter()
+        try:
+            rc = subprocess.run(cmd, timeout=args.max_test_time + 60, check=False).returncode
+        except subprocess.TimeoutExpired:
+            rc = None
+            C.log(f"  KILLED: N = {n} seed {seed}{label} still in one step after {time.perf_counter() - t0:.0f} s")
+        done = C.read_json(path)
+        if done is not None:
+            return done
+        if rc is not None:
+            raise RuntimeError(f"the test process of N = {n} seed {seed} exited ({rc}) without a result in {path}")
+        res = curve_so_far(os.path.join(work, tag, "gem_biaxial.csv"))
+        n_rows = len(res["curve"]["eyy"])
+        failure = {"step": n_rows, "where": "time cap",
+                   "message": f"killed after {time.perf_counter() - t0:.0f} s in step {n_rows} (one step outlasted "
+                              f"--max-test-time {args.max_test_time:g} s + 60 s)"}
+        return summarize_run(n, seed, steps, args, res, failure, t0, path, label)
     cell = C.cached_cell(n, seed)
 
     t0 = time.perf_counter()
@@ -123,13 +151,23 @@ def run_cell(n, seed, args, work, steps=None, label=""):
         failure = {"step": exc.step, "where": exc.where, "message": str(exc)}
         C.log(f"  FAILED: {exc}")
     except TimeCap as exc:   # rows up to the stop are in the CSV (flushed per row)
-        from yade_fe2.curves import biaxial_summary, read_curve
-
-        csv = os.path.join(work, tag, "gem_biaxial.csv")
-        curve = read_curve(csv)
-        res = {"curve": curve, "summary": biaxial_summary(curve), "files": {"csv": csv}}
-        failure = {"step": int(curve["step"][-1]) + 1, "where": "time cap", "message": str(exc)}
+        res = curve_so_far(os.path.join(work, tag, "gem_biaxial.csv"))
+        failure = {"step": len(res["curve"]["eyy"]), "where": "time cap", "message": str(exc)}
         C.log(f"  STOPPED: {exc}")
+    return summarize_run(n, seed, steps, args, res, failure, t0, path, label)
+
+
+def curve_so_far(csv):
+    from yade_fe2.curves import biaxial_summary, read_curve
+
+    curve = read_curve(csv) if os.path.exists(csv) else {k: np.zeros(0) for k in
+                                                         ("eyy", "exx", "gamma_max", "stress_ratio", "ev", "iterations", "step")}
+    summ = biaxial_summary(curve) if len(curve["eyy"]) > 2 else {"young": float("nan"), "poisson": float("nan"),
+                                                                  "peak_stress_ratio": float("nan")}
+    return {"curve": curve, "summary": summ, "files": {"csv": csv}}
+
+
+def summarize_run(n, seed, steps, args, res, failure, t0, path, label):
     curve = res["curve"]
     s = res["summary"]
     e_end = float(-curve["eyy"][-1]) if len(curve["eyy"]) else 0.0
@@ -137,6 +175,8 @@ def run_cell(n, seed, args, work, steps=None, label=""):
     out = {"N": n, "seed": seed, "steps": steps, "axial_strain": args.axial_strain, "tol": args.tol,
            "young": float(s["young"]) if fit_ok else float("nan"),
            "poisson": float(s["poisson"]) if fit_ok else float("nan"),
+           "young_tangent": float(s.get("young_tangent", float("nan"))),
+           "poisson_tangent": float(s.get("poisson_tangent", float("nan"))),
            "ratio": ratio_at_gamma(curve), "peak_ratio": float(s["peak_stress_ratio"]),
            "axial_at_gamma": float(np.interp(GAMMA, curve["gamma_max"], -np.asarray(curve["eyy"])))
            if len(curve["eyy"]) and max(curve["gamma_max"]) >= GAMMA else float("nan"),
@@ -151,15 +191,44 @@ def run_cell(n, seed, args, work, steps=None, label=""):
     return out
 
 
-def reference_n(cells, ns):
-    for n in sorted(ns, reverse=True):
-        if sum(np.isfinite(c["ratio"]) and np.isfinite(c["young"]) for c in cells if c["N"] == n) >= 2:
-            return n
-    return None
+def add_tangent(c, args, work):
+    """The initial-tangent E, ν of a cached result that lacks them (consolidation + one tiny step)."""
+    from yade_fe2 import elementtests
+    from yade_fe2.errors import ConvergenceError
+
+    if np.isfinite(c.get("young_tangent", float("nan"))):
+        return c
+    try:
+        res = elementtests.biaxial(C.cached_cell(c["N"], c["seed"]), 1e-6, 1, lateral_stress=SIGMA3,
+                                   options={"tol": args.tol})
+    except ConvergenceError as exc:
+        res = exc.result
+    s = res["summary"]
+    c["young_tangent"] = float(s.get("young_tangent", float("nan")))
+    c["poisson_tangent"] = float(s.get("poisson_tangent", float("nan")))
+    tag = f"n{c['N']}_s{c['seed']}_{c['axial_strain']:g}_{c['steps']}st_tol{c['tol']:g}"
+    C.write_json_atomic(c, os.path.join(work, tag + ".json"))
+    return c
 
 
-def statistics(cells, ns, ref):
-    refm = {q: C.mean_std([c[q] for c in cells if c["N"] == ref])[0] for q, _ in QUANT}
+def references(cells, ns):
+    """Per quantity, the largest N with at least two cells that have a value of it."""
+    refs = {}
+    for q, _ in QUANT:
+        refs[q] = next((n for n in sorted(ns, reverse=True)
+                        if sum(np.isfinite(c[q]) for c in cells if c["N"] == n) >= 2), None)
+    return refs
+
+
+def curves_n(cells, ns):
+    """The largest N with at least two cells past γmax = 1 % (the curves figure), else the largest N."""
+    return next((n for n in sorted(ns, reverse=True)
+                 if sum(c["end_gamma"] >= 0.01 for c in cells if c["N"] == n) >= 2), max(ns))
+
+
+def statistics(cells, ns, refs):
+    refm = {q: C.mean_std([c[q] for c in cells if c["N"] == refs[q]])[0] if refs[q] else float("nan")
+            for q, _ in QUANT}
     stats = {}
     for n in ns:
         cs = [c for c in cells if c["N"] == n]
@@ -179,9 +248,9 @@ def pct(x):
     return C.fmt(100 * x, ".1f") if x is not None and np.isfinite(x) else "—"
 
 
-def tables(cells, stats, ns, ref, step_check, args):
+def tables(cells, stats, ns, refs, step_check, args):
     out = []
-    head = ["N", "cells (failed)"]
+    head = ["N", "cells (failed or stopped)"]
     for _, lab in QUANT:
         head += [f"{lab} mean", "error", "bias", "CoV"]
     rows = []
@@ -190,10 +259,11 @@ def tables(cells, stats, ns, ref, step_check, args):
         r = [n, f"{st['cells']} ({st['failed']})"]
         for q, _ in QUANT:
             s = st[q]
-            mean = C.fmt(s["mean"] / 1e6, ".2f") + " MPa" if q == "young" else C.fmt(s["mean"], ".4f")
+            mean = C.fmt(s["mean"] / 1e6, ".2f") + " MPa" if q.startswith("young") else C.fmt(s["mean"], ".4f")
             r += [f"{mean} [{s['n']}]", pct(s["error"]) + " %", pct(s["bias"]) + " %", pct(s["cov"]) + " %"]
         rows.append(r)
-    out.append(f"Reference: the mean of the N = {ref} cells (the paper: N = 1600). error = mean over the cells of "
+    out.append("Reference x̄_ref: the mean of the largest N with two or more values (the paper: N = 1600): "
+               + ", ".join(f"{lab}: N = {refs[q]}" for q, lab in QUANT) + ". error = mean over the cells of "
                "|x − x̄_ref| / x̄_ref, bias = (x̄_N − x̄_ref) / x̄_ref, CoV = std / mean; [k] = cells with a value.\n")
     out.append(C.md_table(head, rows))
     out.append("\nPaper (Figs. 9–12): E " + PAPER["young"] + "; ν " + PAPER["poisson"] + "; σ1/σ3 " + PAPER["ratio"] + ".\n")
@@ -204,9 +274,10 @@ def tables(cells, stats, ns, ref, step_check, args):
         status = "ok" if f is None else (f"{'STOPPED (time cap)' if f['where'] == 'time cap' else 'FAILED'} at step {f['step']} (after {100 * c['end_axial']:.3f} % axial, "
                                          f"γmax {100 * c['end_gamma']:.2f} %)")
         rows.append([c["N"], c["seed"], C.fmt(c["young"] / 1e6, ".2f"), C.fmt(c["poisson"], ".4f"),
-                     C.fmt(c["ratio"], ".4f"), C.fmt(100 * c["axial_at_gamma"], ".2f"), C.fmt(c["peak_ratio"], ".4f"),
+                     C.fmt(c["young_tangent"] / 1e6, ".2f"), C.fmt(c["poisson_tangent"], ".4f"),
+                     C.fmt(c["ratio"], ".4f"), C.fmt(c["ratio1"], ".4f"), C.fmt(100 * c["axial_at_gamma"], ".2f"), C.fmt(c["peak_ratio"], ".4f"),
                      f"{c['wall_time']:.1f}", status])
-    out.append(C.md_table(["N", "seed", "E [MPa]", "ν", "σ1/σ3 at γmax 2 %", "axial % at γmax 2 %",
+    out.append(C.md_table(["N", "seed", "E [MPa]", "ν", "E tangent", "ν tangent", "σ1/σ3 at γmax 2 %", "at γmax 1 %", "axial % at γmax 2 %",
                            f"max σ1/σ3 to {100 * args.axial_strain:g} %", "wall [s]", "status"], rows))
     if step_check:
         a, b = step_check
@@ -218,13 +289,13 @@ def tables(cells, stats, ns, ref, step_check, args):
     return "\n".join(out)
 
 
-def figures(cells, stats, ns, ref, outdir):
+def figures(cells, stats, ns, refs, cn, outdir):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for c in (c for c in cells if c["N"] == ref):
+    for c in (c for c in cells if c["N"] == cn):
         cv = c["curve"]
         e = -np.asarray(cv["eyy"]) * 100
         lab = f"seed {c['seed']}" + (" (failed)" if c["failure"] else "")
@@ -232,26 +303,28 @@ def figures(cells, stats, ns, ref, outdir):
         a2.plot(e, np.asarray(cv["ev"]) * 100, label=lab)
     a1.set_xlabel("axial strain [%]"); a1.set_ylabel("σ1/σ3"); a1.legend(fontsize=7)
     a2.set_xlabel("axial strain [%]"); a2.set_ylabel("εv = 1 − V/V0 [%]")
-    fig.suptitle(f"GEM drained biaxial, σ3 = 0.2 MPa, the {ref}-grain cells (paper Fig. 8: N = 1600)", fontsize=9)
+    fig.suptitle(f"GEM drained biaxial, σ3 = 0.2 MPa, the {cn}-grain cells (paper Fig. 8: N = 1600; "
+                 "a failed test ends where GEM stopped)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(os.path.join(outdir, f"curves_N{ref}.png"), dpi=120)
+    fig.savefig(os.path.join(outdir, f"curves_N{cn}.png"), dpi=120)
     plt.close(fig)
 
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
+    fig, axes = plt.subplots(2, len(QUANT), figsize=(3.3 * len(QUANT), 6))
     for j, (q, lab) in enumerate(QUANT):
         for c in cells:
             if np.isfinite(c[q]):
-                axes[0, j].plot(c["N"], c[q] / (1e6 if q == "young" else 1), "o", ms=3, color="0.6")
-        m = np.array([stats[n][q]["mean"] for n in ns]) / (1e6 if q == "young" else 1)
-        sd = np.array([stats[n][q]["std"] for n in ns]) / (1e6 if q == "young" else 1)
+                axes[0, j].plot(c["N"], c[q] / (1e6 if q.startswith("young") else 1), "o", ms=3, color="0.6")
+        m = np.array([stats[n][q]["mean"] for n in ns]) / (1e6 if q.startswith("young") else 1)
+        sd = np.array([stats[n][q]["std"] for n in ns]) / (1e6 if q.startswith("young") else 1)
         axes[0, j].errorbar(ns, m, yerr=np.nan_to_num(sd), fmt="s-", capsize=3)
-        axes[0, j].set_ylabel(lab + (" [MPa]" if q == "young" else ""))
+        axes[0, j].set_ylabel(lab + (" [MPa]" if q.startswith("young") else ""))
         axes[1, j].plot(ns, [100 * stats[n][q]["error"] for n in ns], "o-", label="mean error vs ref")
         axes[1, j].plot(ns, [100 * stats[n][q]["cov"] for n in ns], "s--", label="CoV")
         axes[1, j].set_ylabel("%"); axes[1, j].legend(fontsize=7)
         for ax in axes[:, j]:
             ax.set_xscale("log"); ax.set_xticks(ns); ax.set_xticklabels([str(n) for n in ns]); ax.set_xlabel("N")
-    fig.suptitle(f"Cell size: E, ν, σ1/σ3 at γmax = 2 % (reference: N = {ref} mean; paper Figs. 9–12)", fontsize=9)
+    fig.suptitle("Cell size: E, ν, σ1/σ3 at γmax = 2 % and 1 % (reference: mean of the largest N with values; "
+                 "paper Figs. 9–12)", fontsize=9)
     fig.tight_layout()
     fig.savefig(os.path.join(outdir, "errors.png"), dpi=120)
     plt.close(fig)
@@ -259,10 +332,15 @@ def figures(cells, stats, ns, ref, outdir):
 
 def main(argv=None):
     args = parse(argv)
+    C.pin_solver(args.solver)
     work = os.path.join(C.WORK, f"pcs_{C.solver_key()}")
     if args.fresh and os.path.isdir(work):
         shutil.rmtree(work)
     os.makedirs(work, exist_ok=True)
+    if args.one:
+        n, seed, steps = C.parse_ints(args.one)
+        run_cell(n, seed, args, work, steps=steps)
+        return None
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     cells = [run_cell(n, seed, args, work) for n in args.ns for seed in args.seeds]
@@ -271,19 +349,21 @@ def main(argv=None):
         a = next(c for c in cells if c["N"] == 200 and c["seed"] == 1)
         b = run_cell(200, 1, args, work, steps=2 * args.steps - 5, label=" (half step)")
         step_check = (a, b)
-    ref = reference_n(cells, args.ns)
-    if ref is None:
-        raise SystemExit("no N with two completed cells: nothing to compare")
-    stats, refm = statistics(cells, args.ns, ref)
-    md = tables(cells, stats, args.ns, ref, step_check, args)
+    for c in cells:
+        add_tangent(c, args, work)
+        c["ratio1"] = ratio_at_gamma(c["curve"], 0.01)
+    refs = references(cells, args.ns)
+    cn = curves_n(cells, args.ns)
+    stats, refm = statistics(cells, args.ns, refs)
+    md = tables(cells, stats, args.ns, refs, step_check, args)
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(f"# Cell size: GEM drained biaxial at σ3 = 0.2 MPa\n\n{md}\n")
-    figures(cells, stats, args.ns, ref, args.out)
+    figures(cells, stats, args.ns, refs, cn, args.out)
     for c in cells:
-        if c["N"] == ref and c.get("csv") and os.path.exists(c["csv"]):
-            shutil.copy(c["csv"], os.path.join(args.out, f"N{ref}_s{c['seed']}_gem.csv"))
+        if c["N"] == cn and c.get("csv") and os.path.exists(c["csv"]):
+            shutil.copy(c["csv"], os.path.join(args.out, f"N{cn}_s{c['seed']}_gem.csv"))
     light = [{k: v for k, v in c.items() if k != "curve"} for c in cells]
-    result = {"ns": list(args.ns), "seeds": list(args.seeds), "reference_n": ref, "reference_means": refm,
+    result = {"ns": list(args.ns), "seeds": list(args.seeds), "references": refs, "curves_n": cn, "reference_means": refm,
               "cells": light, "stats": {str(n): stats[n] for n in args.ns},
               "step_check": [{k: v for k, v in c.items() if k != "curve"} for c in step_check] if step_check else None,
               "axial_strain": args.axial_strain, "steps": args.steps, "tol": args.tol,

@@ -41,6 +41,8 @@ def parse(argv=None):
     ap.add_argument("--factors", type=C.parse_floats, help="kn multipliers at kt/kn = 0.7")
     ap.add_argument("--ratios", type=C.parse_floats, help="kt/kn values at kn = 5e4 N/m")
     ap.add_argument("--sigma3", type=C.parse_floats, help="confining stresses [Pa]")
+    ap.add_argument("--solver", help="git commit of the solver (default $VALIDATION_SOLVER or HEAD, built "
+                    "privately under validation/work/; 'worktree': the working tree as it is)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     args.factors = args.factors or ((0.5, 1.0, 2.0) if args.quick else (0.25, 0.5, 1.0, 2.0, 4.0))
@@ -174,6 +176,7 @@ def figures(mag, rat, args, outdir):
 
 def main(argv=None):
     args = parse(argv)
+    C.pin_solver(args.solver)
     work = os.path.join(C.WORK, f"springs_{C.solver_key()}")
     os.makedirs(work, exist_ok=True)
     os.makedirs(args.out, exist_ok=True)

@@ -34,6 +34,8 @@ def parse(argv=None):
     ap.add_argument("--quick", action="store_true", help="N = 50, 100, 200 and seeds 1, 2")
     ap.add_argument("--ns", type=C.parse_ints, help="grain counts (comma separated)")
     ap.add_argument("--seeds", type=C.parse_ints, help="seeds (comma separated)")
+    ap.add_argument("--solver", help="git commit of the solver (default $VALIDATION_SOLVER or HEAD, built "
+                    "privately under validation/work/; 'worktree': the working tree as it is)")
     ap.add_argument("--out", help="results folder (default validation/results/structure_study[_quick])")
     args = ap.parse_args(argv)
     args.ns = args.ns or ((50, 100, 200) if args.quick else C.PAPER_NS)
@@ -112,6 +114,7 @@ def figure(cells, summary, ns, path):
 
 def main(argv=None):
     args = parse(argv)
+    C.pin_solver(args.solver)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     cells = []
