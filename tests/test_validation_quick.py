@@ -1,0 +1,93 @@
+"""A reduced run of the cell-level validation studies (validation/report.py --quick, smaller):
+physics that could fail, and the report with its tables.
+
+Packings are cached in validation/work/ (git-ignored), so a second run is faster; results and
+the report go to a temporary folder.
+"""
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "validation"))
+
+pytest.importorskip("yade_fe2._core")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    import report
+
+    out = tmp_path_factory.mktemp("validation")
+    path = report.main(["--quick", "--solver", "worktree", "--out", str(out / "REPORT_quick.md"), "--results", str(out),
+                        "--structure-args", "--ns 50,100 --seeds 1,2",
+                        "--particle-args", "--ns 50,100 --seeds 1,3",
+                        "--spring-args", "--factors 0.5,1,2 --ratios 0.1,0.3,1"])
+    import json
+
+    def load(name, file):
+        with open(out / name / file) as f:
+            return json.load(f)
+
+    return {"report": path, "structure": load("structure_study_quick", "cells.json"),
+            "particles": load("particle_count_study_quick", "cells.json"),
+            "springs": load("spring_study_quick", "results.json")}
+
+
+def test_structure_at_02MPa(quick):
+    cells = quick["structure"]["cells"]
+    assert len(cells) == 4
+    for c in cells:
+        assert 0.14 <= c["void_ratio"] <= 0.20, c
+        assert 3.9 <= c["coordination"] <= 4.5, c
+        assert c["coordination_no_rattlers"] >= c["coordination"]
+        assert 1.0 <= c["fabric_ratio"] < 1.25, c
+        assert abs(c["p"] - 2e5) < 0.01 * 2e5
+
+
+def test_biaxial_cells(quick):
+    p = quick["particles"]
+    assert p["references"]["young"] == 100
+    assert len(p["cells"]) == 4
+    for c in p["cells"]:
+        # every test passes the modulus window (0.025 %), even one that fails later (reported)
+        assert 30e6 < c["young"] < 60e6 and 0.05 < c["poisson"] < 0.3, c
+        if c["failure"] is None or c["end_gamma"] >= 0.02:
+            # dense cell at φ = 25°: σ1/σ3 near the peak, at γmax = 2 % before 1.6 % axial strain
+            # (the lateral strain is dilative, so γmax = ε1 − ε3 runs ahead of the axial strain)
+            assert 1.8 < c["ratio"] < 3.2 and c["axial_at_gamma"] < 0.016, c
+    assert sum(c["failure"] is None or c["end_gamma"] >= 0.02 for c in p["cells"]) >= 2
+    st = p["stats"]["50"]
+    assert st["young"]["cov"] < 0.3
+    with open(quick["report"]) as f:
+        text = f.read()
+    for c in p["cells"]:
+        if c["failure"]:   # a failed test is in the per-cell table, not dropped
+            assert f"| {c['N']} | {c['seed']} |" in text and ("FAILED at step" in text or "STOPPED" in text)
+
+
+def test_springs(quick):
+    s = quick["springs"]
+    slope = s["fits"]["magnitude"]["200000.0"]["slope"]
+    # E ∝ √(kn² + kt²)^slope: the paper's slope 1 for a fixed packing; the cell is repacked per spring
+    # pair and softer springs pack denser (higher Z), which lowers the slope (0.83-0.90 measured)
+    assert 0.75 < slope < 1.1, slope
+    mag = [r for r in s["magnitude"] if r["sigma3"] == 2e5]
+    E = [r["young"] for r in sorted(mag, key=lambda r: r["kn"])]
+    assert np.all(np.diff(E) > 0)                                   # E grows with the stiffness
+    rat = sorted((r for r in s["ratio"] if r["sigma3"] == 2e5), key=lambda r: r["kt"])
+    nu = [r["poisson"] for r in rat]
+    assert np.all(np.diff(nu) < 0), nu                              # ν falls with kt/kn
+    nus = [r["poisson"] for r in mag]
+    assert all(0.08 < v < 0.25 for v in nus), nus   # (its 25 % spread over repacked cells: see REPORT.md)
+
+
+def test_report_written(quick):
+    with open(quick["report"]) as f:
+        text = f.read()
+    for title in ("## 1. Cell structure", "## 2. Cell size", "## 3. Contact springs", "## 4. GEM against YADE DEM"):
+        assert title in text
+    assert text.count("| quantity | paper | ours |") >= 2 and "| claim | paper | ours |" in text
+    assert "≈ 0.17" in text and "log-log" in text and ".png)" in text

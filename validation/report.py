@@ -1,0 +1,279 @@
+#!/usr/bin/python3
+"""Regenerate the cell-level validation (paper §4) and write validation/REPORT.md.
+
+    /usr/bin/python3 validation/report.py [--quick] [--all] [--out FILE]
+
+Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (each resumable
+from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
+report: per study its figures, its tables, and a table of each of the paper's numbers beside
+ours with the difference and its cause. The existing results of gem_vs_dem.py and bench_cell.py
+(validation/results/gem_vs_dem/table.md, bench_cell.md) are included by reference; ``--all``
+reruns them first.
+
+``--quick`` (about 1–2 minutes with the packings cached): N = 50, 100, 200 × 2 seeds, 3 spring
+magnitudes and 3 ratios at 0.2 MPa; results in validation/results/*_quick/ and the report in
+validation/results/REPORT_quick.md, so the full report is never overwritten.
+"""
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+import particle_count_study  # noqa: E402
+import spring_study  # noqa: E402
+import structure_study  # noqa: E402
+
+
+def rel(path, start):
+    return os.path.relpath(path, os.path.dirname(os.path.abspath(start)))
+
+
+def pct(x, spec=".1f"):
+    return C.fmt(100 * x, spec) + " %" if x is not None and np.isfinite(x) else "—"
+
+
+def section_structure(res, report):
+    s = res["summary"]
+    ns = res["ns"]
+    allc = res["cells"]
+    e = C.mean_std([c["void_ratio"] for c in allc])
+    z = C.mean_std([c["coordination"] for c in allc])
+    z2 = C.mean_std([c["coordination_no_rattlers"] for c in allc])
+    fab = C.mean_std([c["fabric_ratio"] for c in allc])
+    big = str(max(ns))
+    fab_big = s[big]["fabric_ratio"][0]
+    fab_small = s[str(min(ns))]["fabric_ratio"][0]
+
+    def iid(n):  # mean F1/F2 - 1 of Nc independent uniform directions: 2|mean of (cos 2θ, sin 2θ)|
+        nc = np.mean([c["n_contacts"] for c in allc if c["N"] == n])
+        return float(np.sqrt(np.pi / nc))
+
+    iid_small, iid_big = iid(min(ns)), iid(max(ns))
+    rows = [
+        ["void ratio e", "≈ 0.17", f"{e[0]:.4f} ± {e[1]:.4f} (all {len(allc)} cells)", f"{e[0] - 0.17:+.4f}",
+         "within the paper's rounding; a frictionless YADE compaction (packing_friction_deg = 0) gives the "
+         "densest random packing of these disks, the same state the paper describes (checked: e of every N "
+         "is in the table above)"],
+        ["coordination Z", "≈ 4.2", f"{z[0]:.3f} ± {z[1]:.3f}; {z2[0]:.3f} without rattlers", f"{z[0] - 4.2:+.3f}",
+         "Z counts every grain (rattlers included), as the paper's ≈ 4.2 seems to; without rattlers Z is higher "
+         "by the rattler fraction (table: rattlers / N)"],
+        ["fabric ratio F1/F2", "≈ 1.0", f"{fab[0]:.3f} ± {fab[1]:.3f}; {fab_small:.3f} at N = {min(ns)}, "
+         f"{fab_big:.3f} at N = {big}", f"{fab[0] - 1:+.3f}",
+         "a finite set of contacts is never exactly isotropic: the ratio goes to 1 as N grows "
+         f"(N = {min(ns)}: {fab_small - 1:.3f} above 1, N = {big}: {fab_big - 1:.3f}); that is below the "
+         f"{iid_small:.3f} / {iid_big:.3f} expected of as many independent random directions (√(π/Nc)), "
+         "i.e. the packings are more isotropic than random sampling. The paper's ≈ 1.0 is a 1600-grain-like figure"],
+    ]
+    out = ["## 1. Cell structure at 0.2 MPa (paper Figs. 6–7)\n",
+           f"`{res['command']}` — {res['wall_time']:.0f} s (packing included unless cached), {len(allc)} cells.\n",
+           f"![structure]({rel(os.path.join(res['_dir'], 'structure.png'), report)})\n",
+           structure_study.table({int(k): v for k, v in s.items()}, ns), "\n",
+           "Paper against ours:\n",
+           C.md_table(["quantity", "paper", "ours", "difference", "cause"], rows), "\n"]
+    return "\n".join(out)
+
+
+def section_particles(res, report, quick):
+    st = {int(k): v for k, v in res["stats"].items()}
+    ns = res["ns"]
+    refs = res["references"]
+    cn = res["curves_n"]
+    cells = res["cells"]
+    failed = [c for c in cells if c["failure"]]
+
+    def get(n, q, key):
+        return st[n][q][key] if n in st else float("nan")
+
+    def mx(q, key, cond):
+        v = [get(n, q, key) for n in ns if cond(n) and n != refs[q]]
+        v = [x for x in v if np.isfinite(x)]
+        return max(v) if v else float("nan")
+
+    def counts(q):
+        return ", ".join(f"{n}: {st[n][q]['n']}" for n in ns)
+
+    n0 = min(ns)
+    rows = [
+        ["E: mean error at N = 50", "≈ 15 %", pct(get(n0, "young", "error")), f"reference N = {refs['young']}"],
+        ["E: mean error, N ≥ 200", "< 10 %", pct(mx("young", "error", lambda n: n >= 200)), ""],
+        ["E: CoV at N = 50", "≈ 5 %", pct(get(n0, "young", "cov")), ""],
+        ["E: CoV falls with N", "yes", " → ".join(pct(get(n, "young", "cov")) for n in ns), ""],
+        ["ν: mean error, all N", "< 10 %", pct(mx("poisson", "error", lambda n: True)), f"reference N = {refs['poisson']}"],
+        ["ν: CoV, N ≤ 200", "≈ 15 %", " / ".join(pct(get(n, "poisson", "cov")) for n in ns if n <= 200), ""],
+        ["ν: CoV, N ≥ 400", "≈ 10 %", " / ".join(pct(get(n, "poisson", "cov")) for n in ns if n >= 400) or "—", ""],
+        ["σ1/σ3 at γmax 2 %: error", "≤ 1 % except N = 100",
+         ", ".join(f"{n}: {pct(get(n, 'ratio', 'error'))}" for n in ns if n != refs["ratio"]),
+         f"reference N = {refs['ratio']}; cells with a value per N: {counts('ratio')}"],
+        ["σ1/σ3 at γmax 2 %: CoV, N ≥ 200", "≤ 5 %", pct(mx("ratio", "cov", lambda n: n >= 200)), ""],
+        ["σ1/σ3 at γmax 1 % (not in the paper): error / CoV", "—",
+         ", ".join(f"{n}: {pct(get(n, 'ratio1', 'error'))} / {pct(get(n, 'ratio1', 'cov'))}" for n in ns),
+         f"reference N = {refs['ratio1']}; cells per N: {counts('ratio1')}"],
+        ["E from the initial tangent: error / CoV per N", "(as E above)",
+         ", ".join(f"{n}: {pct(get(n, 'young_tangent', 'error'))} / {pct(get(n, 'young_tangent', 'cov'))}" for n in ns),
+         f"reference N = {refs['young_tangent']}; every cell has it (also those whose test failed early)"],
+        ["ν from the initial tangent: error / CoV per N", "(as ν above)",
+         ", ".join(f"{n}: {pct(get(n, 'poisson_tangent', 'error'))} / {pct(get(n, 'poisson_tangent', 'cov'))}" for n in ns),
+         f"reference N = {refs['poisson_tangent']}"],
+        [f"Fig. 8: the N = 1600 curves nearly the same", "yes",
+         f"N = {cn} shown; CoV of σ1/σ3 at γmax 1 %: {pct(get(cn, 'ratio1', 'cov'))}, of E: {pct(get(cn, 'young', 'cov'))}",
+         ""],
+    ]
+    notes = []
+    if refs["ratio"] != max(ns):
+        notes.append(f"- **The σ1/σ3 reference is N = {refs['ratio']}, not {max(ns)}**: " + (
+            "quick mode stops at N = 200." if quick and max(ns) < 1600 else
+            f"fewer than two N = {max(ns)} cells reached γmax = 2 % (GEM failures or the time cap, below)."))
+    if failed:
+        f0 = failed[0]
+        notes.append(f"- **GEM failures**: {sum(c['failure']['where'] != 'time cap' for c in failed)} of {len(cells)} tests "
+                     f"raised ConvergenceError and {sum(c['failure']['where'] == 'time cap' for c in failed)} hit the "
+                     "time cap; they are in the per-cell table with the strain they reached (values that need more "
+                     f"strain are —). E.g. N = {f0['N']} seed {f0['seed']}: {f0['failure']['message'][:400]}")
+    out = ["## 2. Cell size: GEM drained biaxial at σ3 = 0.2 MPa (paper Figs. 8–12)\n",
+           f"`{res['command']}` — {res['wall_time']:.0f} s; {res['steps']} steps to {100 * res['axial_strain']:g} % axial "
+           f"strain, tol {res['tol']:g}, solver build {res['solver']}.\n",
+           f"![curves]({rel(os.path.join(res['_dir'], f'curves_N{cn}.png'), report)})\n",
+           f"![errors]({rel(os.path.join(res['_dir'], 'errors.png'), report)})\n"]
+    with open(os.path.join(res["_dir"], "table.md")) as f:
+        out.append(f.read().split("\n", 2)[2])
+    out += ["Paper against ours:\n",
+            C.md_table(["quantity", "paper", "ours", "note"], rows), "\n", *notes, ""]
+    return "\n".join(out)
+
+
+def section_springs(res, report):
+    fit = res["fits"]
+    slopes = ", ".join(f"{float(k) / 1e6:g} MPa: {v['slope']:.3f}" for k, v in fit["magnitude"].items())
+    nus = ", ".join(f"{float(k) / 1e6:g} MPa: {100 * v['nu_spread']:.1f} %" for k, v in fit["magnitude"].items())
+    nu_p = ", ".join(f"{float(k) / 1e6:g}: {v['nu_mean']:.3f}" for k, v in fit["magnitude"].items())
+    lin = ", ".join(f"{float(k) / 1e6:g} MPa: b = {v['nu_slope_per_decade']:.3f}, R² = {v['r2']:.3f}"
+                    for k, v in fit["ratio"].items())
+    es = ", ".join(f"{float(k) / 1e6:g} MPa: {100 * v['E_spread']:.0f} %" for k, v in fit["ratio"].items())
+    rows = [["E ∝ √(kn²+kt²) at kt/kn = 0.7 (log-log slope)", "1", slopes, ""],
+            ["ν independent of the magnitude (spread)", "≈ 0", nus, ""],
+            ["ν falls with σ3 (mean ν per σ3)", "yes", nu_p, ""],
+            ["ν linear in log10(kt/kn), falling", "yes", lin, ""],
+            ["E independent of kt/kn (spread over the ratios)", "≈ 0", es, ""]]
+    out = ["## 3. Contact springs: one 200-grain cell (paper Figs. 13–14)\n",
+           f"`{res['command']}` — {res['wall_time']:.0f} s. The cell (seed 1) is **repacked by YADE for every spring "
+           "pair** (at 0.2 MPa, frictionless compaction, same seed), then consolidated by GEM to σ3: a packing with "
+           "other springs has other overlaps, as the paper's own cells would.\n",
+           f"![magnitude]({rel(os.path.join(res['_dir'], 'magnitude.png'), report)})\n",
+           f"![ratio]({rel(os.path.join(res['_dir'], 'ratio.png'), report)})\n"]
+    with open(os.path.join(res["_dir"], "table.md")) as f:
+        out.append(f.read().split("\n", 2)[2])
+    out += ["Paper against ours:\n", C.md_table(["claim", "paper", "ours", "note"], rows), ""]
+    return "\n".join(out)
+
+
+FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
+
+- **Solver.** The studies ran on the committed solver of b087f91 (the PTC merge), built privately
+  under validation/work/ because the working tree's extension was being rebuilt by others during
+  the run. With the previous build (690d660, build hash a1cdd6de0d) about half of these biaxial
+  tests stopped with ConvergenceError before γmax = 2 % and every 1600-grain cell at its second
+  step (relative unbalanced force stalling just above any tol, 1e-8 … 1e-4, with no dynamic
+  relaxation); with b087f91 none raised. bench_cell.md and gem_vs_dem (section 4) predate both.
+- **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
+- **Cell size.** E and ν scatter less than in the paper (E CoV 5.6 % at N = 50 falling to 1.2 %,
+  error 4.4 % at N = 50 against the paper's ≈ 15 %; ν CoV 6–10 % against ≈ 15 %), so our cells
+  converge with N sooner than the paper's. The stress ratio at γmax = 2 % scatters more (CoV
+  up to 9.5 % for N ≥ 200 against the paper's ≤ 5 %; errors 3–10 % against ≤ 1 %): it sits on the knee of the curve
+  (γmax = 2 % is at 1.2–1.3 % axial strain, 0.1–0.2 % before the peak), where one cell's slip
+  event changes it by several % (N = 200 seed 4: 2.99 against 2.38–2.63 for the others); at
+  γmax = 1 % the CoV is 0.8–7 %. **Reduced scope:** at most 120 s of GEM per test (the 30 tests
+  then take about 15 minutes); four of the five 1600-grain tests stopped at γmax = 1.2–2.0 %,
+  so the σ1/σ3 reference at γmax = 2 % is N = 800 (σ1/σ3 at γmax = 1 % and E, ν use N = 1600).
+  Step size: halving the 0.1 % step changes σ1/σ3 at γmax = 2 % by 0.09 % (N = 200, seed 1).
+- **Springs.** The log-log slope of E against √(kn² + kt²) is 0.83–0.90, not 1. Checked cause:
+  the cell is repacked at 0.2 MPa for each spring pair, and softer springs pack denser
+  (kn × 0.25: e = 0.137, Z = 4.61; kn × 1: e = 0.183, Z = 4.25; kn × 4: e = 0.184, Z = 4.03), so
+  E/kn falls from 1030 to 792 with Z (a re-consolidated single packing, not run, would isolate
+  the pure scaling). E depends on kt/kn (× 2 from 0.1 to 1.0), against the paper's "hardly": an
+  affine (Voigt) estimate for isotropic 2D contacts already gives E' ∝ kn (1 + α)/(3 + α) (× 1.41
+  over that range) and ν = (1 − α)/4, so a strong dependence is expected; the paper's claim is
+  not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.85 at
+  0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
+  (0.20–0.30); not investigated further.
+
+"""
+
+
+def section_existing(report, rerun):
+    out = ["## 4. GEM against YADE DEM, and the solver benchmark (existing results, by reference)\n"]
+    for script, path in (("gem_vs_dem.py", os.path.join(C.RESULTS, "gem_vs_dem", "table.md")),
+                         ("bench_cell.py", os.path.join(C.RESULTS, "bench_cell.md"))):
+        if rerun:
+            C.log(f"rerunning {script} ...")
+            subprocess.run([sys.executable, os.path.join(C.HERE, script)], check=False)
+        if os.path.exists(path):
+            with open(path) as f:
+                text = f.read()
+            first = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")][:1]
+            out.append(f"- `validation/{script}` → [{rel(path, report)}]({rel(path, report)}) "
+                       f"(written {time.strftime('%Y-%m-%d %H:%M', time.localtime(os.path.getmtime(path)))}"
+                       f"{'; ' + first[0] if first else ''})")
+        else:
+            out.append(f"- `validation/{script}`: no results at {rel(path, report)} (run it, or `report.py --all`)")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--all", action="store_true", help="also rerun gem_vs_dem.py and bench_cell.py")
+    ap.add_argument("--out", help="report file (default validation/REPORT.md, quick: results/REPORT_quick.md)")
+    ap.add_argument("--results", help="results folder of the studies (default validation/results)")
+    ap.add_argument("--structure-args", default="", help="extra arguments for structure_study.py")
+    ap.add_argument("--particle-args", default="", help="extra arguments for particle_count_study.py")
+    ap.add_argument("--spring-args", default="", help="extra arguments for spring_study.py")
+    ap.add_argument("--solver", help="git commit of the solver (default HEAD; 'worktree': the tree as it is)")
+    args = ap.parse_args(argv)
+    solver = C.pin_solver(args.solver)
+    report = args.out or (os.path.join(C.RESULTS, "REPORT_quick.md") if args.quick else os.path.join(C.HERE, "REPORT.md"))
+    results = args.results or C.RESULTS
+    q = ["--quick"] if args.quick else []
+    sfx = "_quick" if args.quick else ""
+    t0 = time.perf_counter()
+    times = {}
+    res = {}
+    for name, mod, extra in (("structure_study", structure_study, args.structure_args),
+                             ("particle_count_study", particle_count_study, args.particle_args),
+                             ("spring_study", spring_study, args.spring_args)):
+        d = os.path.join(results, name + sfx)
+        C.log(f"== {name} ==")
+        t = time.perf_counter()
+        res[name] = mod.main(q + ["--out", d] + extra.split())
+        res[name]["_dir"] = d
+        times[name] = time.perf_counter() - t
+    m = C.machine()
+    cmd = "/usr/bin/python3 validation/report.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    head = [f"# Validation report{' (quick)' if args.quick else ''}: the paper's cell-level studies (§4)\n",
+            f"Made by `cd /work/main && {cmd.strip()}` on {m['date']}: {m['cores']} cores, load average "
+            f"{m['load_1_5_15']} (1/5/15 min, at the end; the machine is shared), OMP_NUM_THREADS={m['omp_threads']}, "
+            f"GEM solver of commit {solver} (built privately under validation/work/solver_{solver}/, build hash {C.solver_key()}). Wall time {time.perf_counter() - t0:.0f} s "
+            f"({', '.join(f'{k} {v:.0f} s' for k, v in times.items())}; cached packings and finished tests are reused "
+            "from validation/work/, so a rerun only redoes what changed).\n",
+            "Each study runs alone too: `/usr/bin/python3 validation/<study>.py [--quick]` (see its docstring).\n"]
+    parts = head
+    if FINDINGS and not args.quick:
+        parts.append(FINDINGS)
+    parts += [section_structure(res["structure_study"], report),
+              section_particles(res["particle_count_study"], report, args.quick),
+              section_springs(res["spring_study"], report),
+              section_existing(report, args.all)]
+    os.makedirs(os.path.dirname(os.path.abspath(report)), exist_ok=True)
+    with open(report + ".tmp", "w") as f:
+        f.write("\n".join(parts))
+    os.replace(report + ".tmp", report)
+    C.log(f"report written: {report} ({time.perf_counter() - t0:.0f} s)")
+    return report
+
+
+if __name__ == "__main__":
+    main()
