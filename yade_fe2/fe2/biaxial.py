@@ -214,6 +214,10 @@ class GemFactory:
     """GEM cells: ``yade_fe2.packing.pack_cell(grains, seed=..., p0=p0)`` then
     ``yade_fe2.gem_law.GemLaw.consolidated(cell, σ3, **options)``.
 
+    ``p0`` (the packing pressure, Pa) defaults to σ3: a cell packed at a higher pressure and
+    unloaded to σ3 is overconsolidated, and measured stiffer to solve (a 400-grain cell unloaded
+    from 0.2 to 0.1 MPa needed 270 iterations for a 1e-3 strain step, one packed at 0.1 MPa 28).
+
     Homogeneous (default): one cell, seed ``seed``, for every point; :meth:`prepare` packs it
     once in the main process (it then travels with the factory), and each process consolidates
     it once and deep-copies the law to its points. Heterogeneous: point ``i`` packs its own
@@ -224,7 +228,7 @@ class GemFactory:
     grains: int = 200
     seed: int = 0
     heterogeneous: bool = False
-    p0: float = 2.0e5
+    p0: float | None = None
     options: dict = field(default_factory=dict)
     cell: object = field(default=None, repr=False, compare=False)
 
@@ -247,7 +251,7 @@ class GemFactory:
     def pack(self, point):
         """The packed (unconsolidated) cell of ``point``."""
         _, pack_cell = self._import()
-        return pack_cell(self.grains, seed=self.cell_seed(point), p0=self.p0)
+        return pack_cell(self.grains, seed=self.cell_seed(point), p0=self.sigma3 if self.p0 is None else self.p0)
 
     def prepare(self):
         """Pack the shared cell of a homogeneous run (call once, before the points are built)."""
