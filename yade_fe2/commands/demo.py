@@ -12,8 +12,8 @@ import os
 from ..cli import add_json_flag
 
 #: The demo case, as ``yade-fe2 fe2 biaxial`` arguments.
-CASE = ("--law", "gem", "--mesh", "2x4", "--element", "q4", "--grains", "50", "--seed", "1",
-        "--sigma3", "2e5", "--axial-strain", "0.01", "--steps", "10")
+CASE = ("--law", "gem", "--mesh", "2x4", "--element", "q4", "--grains", "100", "--seed", "1",
+        "--sigma3", "2e5", "--axial-strain", "0.03", "--steps", "15")
 
 
 def add_parser(sub):
