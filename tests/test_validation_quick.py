@@ -13,7 +13,6 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "validation"))
 
-pytest.importorskip("yade_fe2._core")
 
 
 @pytest.fixture(scope="module")

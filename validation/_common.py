@@ -2,6 +2,7 @@
 comparison. Run with Debian's /usr/bin/python3 (YADE is built for it)."""
 from __future__ import annotations
 
+import glob
 import json
 import os
 import sys
@@ -12,7 +13,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 WORK = os.path.join(HERE, "work")        # git-ignored cache
 RESULTS = os.path.join(HERE, "results")  # committed outputs
-sys.path.insert(0, os.path.dirname(HERE))
+if glob.glob(os.path.join(os.path.dirname(HERE), "yade_fe2", "_core*.so")):
+    # a working tree with its extension built in place is used as it is; otherwise (a fresh
+    # clone) the installed yade_fe2 runs
+    sys.path.insert(0, os.path.dirname(HERE))
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # repeatable YADE runs
 
 
