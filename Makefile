@@ -9,7 +9,7 @@ install:
 	bash tools/bootstrap.sh
 
 demo: install
-	$(PY) -m yade_fe2 demo --out $(OUT)
+	$(PY) -P -m yade_fe2 demo --out $(OUT)  # -P: the installed package, not the source tree
 
 test: install
 	cd tests && OMP_NUM_THREADS=1 $(PY) -m pytest -q -c ../setup.cfg --rootdir=.. .
