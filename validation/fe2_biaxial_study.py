@@ -1,0 +1,161 @@
+"""FE² biaxial tests at σ3 = 0.2, 0.3, 0.4 MPa (paper §5, Figs. 16–19) and the Mohr–Coulomb fit.
+
+Each pressure is one ``yade_fe2.fe2.run_biaxial`` run (rough platens, one GEM cell packed at σ3
+copied to every Gauss point), resumable: a stopped study continues where it was. Writes to
+``validation/results/fe2_biaxial[_quick]/``: ``table.md`` / ``table.json`` (peak deviator, axial
+strain at peak, dilatancy, the fitted c' and φ' beside the paper's 0.0486 MPa and 32.3°),
+``curves.png`` (deviator and volumetric strain against axial strain, Fig. 16), ``mohr.png``
+(Fig. 18) and ``micro_*.png`` (force chains and velocities of the centre cell early and at the
+end, Figs. 19–22). The full mode's mesh is coarser than the paper's (see ``--mesh``).
+
+    /usr/bin/python3 validation/fe2_biaxial_study.py [--quick]
+"""
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+
+PAPER = {"c": 0.0486e6, "phi": 32.3}
+
+
+def mohr_coulomb(s3, s1):
+    """Least-squares Mohr–Coulomb envelope of peak states (compression positive):
+    σ1 = A + B σ3, sin φ' = (B − 1)/(B + 1), c' = A (1 − sin φ') / (2 cos φ')."""
+    import numpy as np
+
+    B, A = np.polyfit(np.asarray(s3, float), np.asarray(s1, float), 1)
+    sphi = (B - 1) / (B + 1)
+    phi = math.asin(sphi)
+    return {"phi_deg": math.degrees(phi), "c": A * (1 - sphi) / (2 * math.cos(phi)), "A": A, "B": B}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="50-grain cells, 1x2 mesh, 2 %% in 8 steps")
+    ap.add_argument("--mesh", default=None, help="elements NXxNY (default 2x4; quick 1x2)")
+    ap.add_argument("--grains", type=int, default=None, help="grains per cell (default 200; quick 50)")
+    ap.add_argument("--axial-strain", type=float, default=None, help="default 0.05 (quick 0.02)")
+    ap.add_argument("--steps", type=int, default=None, help="default 25 (quick 8)")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    q = args.quick
+    mesh = args.mesh or ("1x2" if q else "2x4")
+    grains = args.grains or (50 if q else 200)
+    strain = args.axial_strain or (0.02 if q else 0.05)
+    steps = args.steps or (8 if q else 25)
+    name = "fe2_biaxial_quick" if q else "fe2_biaxial"
+    work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
+    results = os.path.join(C.RESULTS, name)
+    os.makedirs(results, exist_ok=True)
+
+    from yade_fe2.cell import Cell
+    from yade_fe2.curves import read_curve
+    from yade_fe2.fe2 import run_biaxial
+    from yade_fe2.fe2.biaxial import GemFactory
+    from yade_fe2.microplots import plot_micro
+
+    t0 = time.perf_counter()
+    runs = {}
+    for s3 in (2e5, 3e5, 4e5):
+        out = os.path.join(work, f"s3_{s3 / 1e6:g}MPa")
+        C.log(f"FE² biaxial σ3 = {s3 / 1e6:g} MPa: {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
+        t = time.perf_counter()
+        summary = run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1), sigma3=s3, axial_strain=strain,
+                              steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
+                              workers=args.workers, resume=True, plots=True,
+                              progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
+        summary["study_time"] = time.perf_counter() - t
+        curve = read_curve(os.path.join(out, "curve.csv"))
+        runs[s3] = {"summary": summary, "curve": curve, "out": out}
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    for s3, r in runs.items():
+        c = r["curve"]
+        a1.plot(-100 * c["eyy"], c["q"] / 1e6, label=f"σ3 = {s3 / 1e6:g} MPa")
+        a2.plot(-100 * c["eyy"], 100 * c["ev"])
+    a1.set_ylabel("deviator q [MPa]")
+    a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
+    a2.set_xlabel("axial strain ε_y [%]")
+    a1.legend()
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(os.path.join(results, "curves.png"), dpi=110)
+    plt.close(fig)
+
+    s3s = np.array(list(runs))
+    s1s = np.array([s3 + r["summary"]["peak_deviator"] for s3, r in runs.items()])
+    fit = mohr_coulomb(s3s, s1s)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    th = np.linspace(0, np.pi, 100)
+    for s3, s1 in zip(s3s, s1s):
+        ax.plot(((s1 + s3) / 2 + (s1 - s3) / 2 * np.cos(th)) / 1e6, (s1 - s3) / 2 * np.sin(th) / 1e6)
+    x = np.linspace(0, s1s.max(), 10)
+    ax.plot(x / 1e6, (fit["c"] + x * math.tan(math.radians(fit["phi_deg"]))) / 1e6, "k--",
+            label=f"c' = {fit['c'] / 1e6:.4f} MPa, φ' = {fit['phi_deg']:.1f}°")
+    ax.set_aspect("equal")
+    ax.set_xlabel("σ [MPa]")
+    ax.set_ylabel("τ [MPa]")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(results, "mohr.png"), dpi=110)
+    plt.close(fig)
+
+    micro = {}
+    for s3, r in runs.items():
+        cells = sorted(os.listdir(os.path.join(r["out"], "cells")))
+        if len(cells) >= 3:
+            load = lambda f: Cell.load(os.path.join(r["out"], "cells", f))  # noqa: E731
+            for label, (a, b) in (("early", cells[:2]), ("end", cells[-2:])):
+                path = os.path.join(results, f"micro_{s3 / 1e6:g}MPa_{label}.png")
+                micro[f"{s3 / 1e6:g} MPa {label}"] = plot_micro(load(a), load(b), path, title=f"σ3 = {s3 / 1e6:g} MPa: {a} -> {b}")
+
+    tan_ratio = math.tan(math.radians(fit["phi_deg"])) / math.tan(math.radians(25.0))
+    rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
+             f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
+             r["summary"]["newton_iterations"], r["summary"]["cutbacks"], f"{r['summary']['wall_time']:.0f}"]
+            for s3, r in runs.items()]
+    lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
+             f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
+             f"point, φ = 25°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6, "
+             f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "
+             f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
+             "they redid). The paper uses a finer mesh and 200-grain cells.", "",
+             C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
+                         "Newton iterations", "cutbacks", "wall [s]"], rows), "",
+             "Mohr–Coulomb envelope of the peak states (least squares over the three circles):", "",
+             C.md_table(["quantity", "ours", "paper", "difference"], [
+                 ["c' [MPa]", f"{fit['c'] / 1e6:.4f}", f"{PAPER['c'] / 1e6:.4f}", f"{(fit['c'] - PAPER['c']) / 1e6:+.4f}"],
+                 ["φ' [°]", f"{fit['phi_deg']:.1f}", f"{PAPER['phi']:.1f}", f"{fit['phi_deg'] - PAPER['phi']:+.1f}"],
+                 ["tan φ' / tan φ", f"{tan_ratio:.3f}", "1.35 (Caquot π/2 = 1.571)", ""],
+             ]), "",
+             "A peak at the last step means the test ended before the peak: its q and the fit are lower bounds.", "",
+             "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
+             "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]
+    with open(os.path.join(results, "table.md"), "w") as f:
+        f.write("\n".join(lines))
+    C.write_json({"fit": fit, "runs": {str(s3): r["summary"] for s3, r in runs.items()}, "micro": micro},
+                 os.path.join(results, "table.json"))
+    for s3, r in runs.items():
+        for png in ("gamma_max.png", "mesh.png"):
+            src = os.path.join(r["out"], png)
+            if os.path.exists(src):
+                import shutil
+
+                shutil.copy(src, os.path.join(results, f"{png[:-4]}_{s3 / 1e6:g}MPa.png"))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
