@@ -22,6 +22,7 @@ utils.readParamsFromTable(
     element="q4",          # q4, q8 or q9
     law="gem",             # gem, elastic or toy
     grains=200,            # grains per GEM cell
+    friction=25.0,         # contact friction angle of the GEM cells [deg]
     seed=0,                # random seed of the cells
     heterogeneous=False,   # a different random cell at every Gauss point
     smooth=False,          # smooth platens instead of rough ones
@@ -37,6 +38,7 @@ out = os.path.join(table.outDir, O.tags["description"] or "default")  # noqa: F8
 summary = run_biaxial(
     out, sigma3=float(table.sigma3), axial_strain=float(table.axialStrain), steps=int(table.steps),
     mesh=table.mesh, element=table.element, law=table.law, grains=int(table.grains),
+    friction_deg=float(table.friction),
     seed=int(table.seed), heterogeneous=bool(table.heterogeneous), smooth=bool(table.smooth),
     mode="processes" if int(table.workers) > 1 else "serial", workers=int(table.workers),
     resume=True,

@@ -20,7 +20,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 
-PAPER = {"c": 0.0486e6, "phi": 32.3}
+PAPER = {25.0: {"c": 0.0486e6, "phi": 32.3}, 15.0: {"c": None, "phi": 27.2}}  # c' for φ = 15° not quoted
 
 
 def mohr_coulomb(s3, s1):
@@ -41,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--grains", type=int, default=None, help="grains per cell (default 200; quick 50)")
     ap.add_argument("--axial-strain", type=float, default=None, help="default 0.05 (quick 0.02)")
     ap.add_argument("--steps", type=int, default=None, help="default 25 (quick 8)")
+    ap.add_argument("--friction", type=float, default=25.0, help="contact friction angle [deg] (default 25; the paper also 15)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     q = args.quick
@@ -48,7 +49,7 @@ def main(argv=None):
     grains = args.grains or (50 if q else 200)
     strain = args.axial_strain or (0.02 if q else 0.05)
     steps = args.steps or (8 if q else 25)
-    name = "fe2_biaxial_quick" if q else "fe2_biaxial"
+    name = ("fe2_biaxial_quick" if q else "fe2_biaxial") + ("" if args.friction == 25.0 else f"_phi{args.friction:g}")
     work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
@@ -65,7 +66,7 @@ def main(argv=None):
         out = os.path.join(work, f"s3_{s3 / 1e6:g}MPa")
         C.log(f"FE² biaxial σ3 = {s3 / 1e6:g} MPa: {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
         t = time.perf_counter()
-        summary = run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1), sigma3=s3, axial_strain=strain,
+        summary = run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction), sigma3=s3, axial_strain=strain,
                               steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
                               workers=args.workers, resume=True, plots=True,
                               progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
@@ -121,14 +122,16 @@ def main(argv=None):
                 path = os.path.join(results, f"micro_{s3 / 1e6:g}MPa_{label}.png")
                 micro[f"{s3 / 1e6:g} MPa {label}"] = plot_micro(load(a), load(b), path, title=f"σ3 = {s3 / 1e6:g} MPa: {a} -> {b}")
 
-    tan_ratio = math.tan(math.radians(fit["phi_deg"])) / math.tan(math.radians(25.0))
+    tan_ratio = math.tan(math.radians(fit["phi_deg"])) / math.tan(math.radians(args.friction))
+    paper = PAPER.get(args.friction, {"c": None, "phi": None})
+    num = lambda v, f: "n/a" if v is None else f.format(v)  # noqa: E731
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              r["summary"]["newton_iterations"], r["summary"]["cutbacks"], f"{r['summary']['wall_time']:.0f}"]
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
-             f"point, φ = 25°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6, "
+             f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6, "
              f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
@@ -136,9 +139,13 @@ def main(argv=None):
                          "Newton iterations", "cutbacks", "wall [s]"], rows), "",
              "Mohr–Coulomb envelope of the peak states (least squares over the three circles):", "",
              C.md_table(["quantity", "ours", "paper", "difference"], [
-                 ["c' [MPa]", f"{fit['c'] / 1e6:.4f}", f"{PAPER['c'] / 1e6:.4f}", f"{(fit['c'] - PAPER['c']) / 1e6:+.4f}"],
-                 ["φ' [°]", f"{fit['phi_deg']:.1f}", f"{PAPER['phi']:.1f}", f"{fit['phi_deg'] - PAPER['phi']:+.1f}"],
-                 ["tan φ' / tan φ", f"{tan_ratio:.3f}", "1.35 (Caquot π/2 = 1.571)", ""],
+                 ["c' [MPa]", f"{fit['c'] / 1e6:.4f}", num(paper["c"] and paper["c"] / 1e6, "{:.4f}"),
+                  num(paper["c"] and (fit["c"] - paper["c"]) / 1e6, "{:+.4f}")],
+                 ["φ' [°]", f"{fit['phi_deg']:.1f}", num(paper["phi"], "{:.1f}"),
+                  num(paper["phi"] and fit["phi_deg"] - paper["phi"], "{:+.1f}")],
+                 ["tan φ' / tan φ", f"{tan_ratio:.3f}",
+                  num(paper["phi"] and math.tan(math.radians(paper["phi"])) / math.tan(math.radians(args.friction)), "{:.2f}")
+                  + " (Caquot π/2 = 1.571)", ""],
              ]), "",
              "A peak at the last step means the test ended before the peak: its q and the fit are lower bounds.", "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "

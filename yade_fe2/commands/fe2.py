@@ -34,6 +34,7 @@ def add_parser(sub):
     g.add_argument("--element", default="q4", help="q4 (bilinear), q8 (serendipity) or q9 (biquadratic); default q4")
     g.add_argument("--law", default="gem", help="gem (GEM cells), elastic or toy (nonlinear elastic test law); default gem")
     g.add_argument("--grains", type=int, default=200, help="grains per GEM cell (default 200)")
+    g.add_argument("--friction", type=float, default=25.0, help="contact friction angle of GEM cells [deg] (default 25)")
     g.add_argument("--seed", type=int, default=0, help="random seed of the cells (default 0)")
     g.add_argument("--heterogeneous", action="store_true", help="a different random cell at every Gauss point")
     g = b.add_argument_group("solver")
@@ -102,7 +103,7 @@ def run(args):
         summary = run_biaxial(
             args.out, sigma3=args.sigma3, axial_strain=args.axial_strain, steps=args.steps,
             mesh=args.mesh, element=args.element, width=args.width, height=args.height,
-            smooth=args.smooth, law=args.law, grains=args.grains, seed=args.seed,
+            smooth=args.smooth, law=args.law, grains=args.grains, seed=args.seed, friction_deg=args.friction,
             heterogeneous=args.heterogeneous, mode=mode, workers=args.workers, resume=args.resume,
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
             hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,

@@ -229,6 +229,7 @@ class GemFactory:
     seed: int = 0
     heterogeneous: bool = False
     p0: float | None = None
+    friction_deg: float = 25.0
     options: dict = field(default_factory=dict)
     cell: object = field(default=None, repr=False, compare=False)
 
@@ -251,7 +252,10 @@ class GemFactory:
     def pack(self, point):
         """The packed (unconsolidated) cell of ``point``."""
         _, pack_cell = self._import()
-        return pack_cell(self.grains, seed=self.cell_seed(point), p0=self.sigma3 if self.p0 is None else self.p0)
+        from ..cell import Material
+
+        return pack_cell(self.grains, seed=self.cell_seed(point), material=Material(friction_deg=self.friction_deg),
+                         p0=self.sigma3 if self.p0 is None else self.p0)
 
     def prepare(self):
         """Pack the shared cell of a homogeneous run (call once, before the points are built)."""
@@ -277,12 +281,15 @@ class GemFactory:
         return {k: v for k, v in self.__dict__.items() if k != "_proto"}
 
 
-def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False):
-    """The factory of a named law: ``"gem"``, ``"elastic"`` or ``"toy"`` (HyperbolicElastic)."""
+def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_deg=25.0):
+    """The factory of a named law: ``"gem"``, ``"elastic"`` or ``"toy"`` (HyperbolicElastic);
+    ``friction_deg`` is the contact friction angle of GEM cells."""
     if law == "gem":
         if not (isinstance(grains, int) and grains >= 2):
             raise InputError(f"grains must be an integer >= 2, got {grains!r}")
-        return GemFactory(sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous)
+        if not 0.0 <= friction_deg < 90.0:
+            raise InputError(f"friction angle must be in [0°, 90°), got {friction_deg!r}°")
+        return GemFactory(sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous, friction_deg=friction_deg)
     if law == "elastic":
         if heterogeneous:
             raise InputError("--heterogeneous needs --law gem or toy (the elastic law has no randomness)")
@@ -309,7 +316,7 @@ def _cell_points(model, case, save_cells):
 
 
 def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0,
-                heterogeneous=False, mode="serial", workers=1, resume=False, overwrite=False,
+                heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
@@ -350,7 +357,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     if mode not in ("serial", "processes", "mpi"):
         raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
     if factory is None:
-        factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous)
+        factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous,
+                              friction_deg=friction_deg)
         law_desc = repr(factory)
     else:
         law_desc = repr(factory)
