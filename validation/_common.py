@@ -200,6 +200,16 @@ def write_json_atomic(obj, path):
     os.replace(path + ".tmp", path)
 
 
+def finish_study(result, path, md, script, argv, t0):
+    """Complete a study's ``result`` with its wall time, machine and command line, write it to
+    ``path`` (atomically), log the markdown ``md`` and return the result."""
+    result.update({"wall_time": time.perf_counter() - t0, "machine": machine(),
+                   "command": f"/usr/bin/python3 validation/{script} " + " ".join(argv if argv is not None else sys.argv[1:])})
+    write_json_atomic(result, path)
+    log(md)
+    return result
+
+
 def parse_ints(text):
     return tuple(int(x) for x in str(text).split(",") if x.strip())
 

@@ -54,7 +54,10 @@ def main(argv=None):
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
 
+    import numpy as np
+
     from yade_fe2.cell import Cell
+    from yade_fe2.errors import ConvergenceError
     from yade_fe2.curves import read_curve
     from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
@@ -65,20 +68,33 @@ def main(argv=None):
     for s3 in (2e5, 3e5, 4e5):
         out = os.path.join(work, f"s3_{s3 / 1e6:g}MPa")
         C.log(f"FE² biaxial σ3 = {s3 / 1e6:g} MPa: {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
-        t = time.perf_counter()
-        summary = run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction), sigma3=s3, axial_strain=strain,
-                              steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
-                              workers=args.workers, resume=True, plots=True,
-                              progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
-        summary["study_time"] = time.perf_counter() - t
+        failed = os.path.join(out, "failed.json")
+        failure = None
+        if os.path.exists(failed):  # a run that failed stays failed (its rows are kept)
+            with open(failed) as f:
+                failure = json.load(f)["failure"]
+        else:
+            try:
+                run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction), sigma3=s3,
+                            axial_strain=strain, steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
+                            workers=args.workers, resume=True, plots=True,
+                            progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
+            except ConvergenceError as exc:
+                failure = str(exc)
+                C.log(f"  stopped: {failure}")
+                C.write_json({"failure": failure}, failed)
         curve = read_curve(os.path.join(out, "curve.csv"))
+        k = int(np.argmax(curve["q"]))
+        summary = {"peak_deviator": float(curve["q"][k]), "axial_strain_at_peak": float(-curve["eyy"][k]),
+                   "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
+                   "newton_iterations": int(np.sum(curve["iterations"])), "wall_time": float(curve["wall_time"][-1]),
+                   "failure": failure}
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
     for s3, r in runs.items():
@@ -127,7 +143,7 @@ def main(argv=None):
     num = lambda v, f: "n/a" if v is None else f.format(v)  # noqa: E731
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
-             r["summary"]["newton_iterations"], r["summary"]["cutbacks"], f"{r['summary']['wall_time']:.0f}"]
+             f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}"]
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
@@ -136,7 +152,9 @@ def main(argv=None):
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
-                         "Newton iterations", "cutbacks", "wall [s]"], rows), "",
+                         "steps done", "Newton iterations", "wall [s]"], rows), "",
+             *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
+               if r["summary"]["failure"]], "",
              "Mohr–Coulomb envelope of the peak states (least squares over the three circles):", "",
              C.md_table(["quantity", "ours", "paper", "difference"], [
                  ["c' [MPa]", f"{fit['c'] / 1e6:.4f}", num(paper["c"] and paper["c"] / 1e6, "{:.4f}"),
@@ -147,7 +165,9 @@ def main(argv=None):
                   num(paper["phi"] and math.tan(math.radians(paper["phi"])) / math.tan(math.radians(args.friction)), "{:.2f}")
                   + " (Caquot π/2 = 1.571)", ""],
              ]), "",
-             "A peak at the last step means the test ended before the peak: its q and the fit are lower bounds.", "",
+             "A peak at the last step done means the test ended before the peak: its q and the fit are lower "
+             "bounds. " + ("Every peak here lies before the last step done." if all(r["summary"]["peak_before_end"] for r in runs.values())
+                           else "Some peaks are at the last step done (lower bounds)."), "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
              "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:

@@ -367,11 +367,8 @@ def main(argv=None):
               "cells": light, "stats": {str(n): stats[n] for n in args.ns},
               "step_check": [{k: v for k, v in c.items() if k != "curve"} for c in step_check] if step_check else None,
               "axial_strain": args.axial_strain, "steps": args.steps, "tol": args.tol,
-              "solver": C.solver_key(), "wall_time": time.perf_counter() - t0, "machine": C.machine(),
-              "command": "/usr/bin/python3 validation/particle_count_study.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    C.write_json_atomic(result, os.path.join(args.out, "cells.json"))
-    C.log(md)
-    return result
+              "solver": C.solver_key()}
+    return C.finish_study(result, os.path.join(args.out, "cells.json"), md, "particle_count_study.py", argv, t0)
 
 
 if __name__ == "__main__":

@@ -189,12 +189,8 @@ def main(argv=None):
         f.write(f"# Contact springs: one 200-grain cell (seed 1), repacked per spring pair\n\n{md}\n")
     figures(mag, rat, args, args.out)
     result = {"factors": list(args.factors), "ratios": list(args.ratios), "sigma3": list(args.sigma3),
-              "magnitude": mag, "ratio": rat, "fits": fit, "repacked": True, "solver": C.solver_key(),
-              "wall_time": time.perf_counter() - t0, "machine": C.machine(),
-              "command": "/usr/bin/python3 validation/spring_study.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    C.write_json_atomic(result, os.path.join(args.out, "results.json"))
-    C.log(md)
-    return result
+              "magnitude": mag, "ratio": rat, "fits": fit, "repacked": True, "solver": C.solver_key()}
+    return C.finish_study(result, os.path.join(args.out, "results.json"), md, "spring_study.py", argv, t0)
 
 
 if __name__ == "__main__":

@@ -131,12 +131,8 @@ def main(argv=None):
     with open(os.path.join(args.out, "table.md"), "w") as f:
         f.write(f"# Cell structure at 0.2 MPa\n\n{md}\n")
     result = {"ns": list(args.ns), "seeds": list(args.seeds), "cells": cells,
-              "summary": {str(n): summary[n] for n in args.ns}, "paper": PAPER,
-              "wall_time": time.perf_counter() - t0, "machine": C.machine(),
-              "command": "/usr/bin/python3 validation/structure_study.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    C.write_json_atomic(result, os.path.join(args.out, "cells.json"))
-    C.log(md)
-    return result
+              "summary": {str(n): summary[n] for n in args.ns}, "paper": PAPER}
+    return C.finish_study(result, os.path.join(args.out, "cells.json"), md, "structure_study.py", argv, t0)
 
 
 if __name__ == "__main__":
