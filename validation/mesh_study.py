@@ -1,0 +1,124 @@
+"""Mesh study of the FE² biaxial test (issue 5, study 7): the same test on three meshes.
+
+Rough platens, σ3 = 0.2 MPa, one GEM cell (seed 1, packed at σ3) copied to every Gauss point; Q4
+meshes 1×2, 2×4 and 4×8 by default. Before the peak the curves should agree (the response is
+homogeneous enough); after it, localisation of the softening cells makes the curve depend on
+the mesh, as the paper's own limits (no regularisation) predict. A run that stops
+(``ConvergenceError``) keeps its converged steps and is reported. Resumable; writes
+``validation/results/mesh_study[_quick]/`` (``table.md``, ``table.json``, ``curves.png`` and each
+mesh's ``gamma_max``).
+
+    /usr/bin/python3 validation/mesh_study.py [--quick]
+"""
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="30-grain cells, meshes 1x1 and 1x2, 1 %% in 4 steps")
+    ap.add_argument("--meshes", default=None, help="comma-separated NXxNY (default 1x2,2x4,4x8)")
+    ap.add_argument("--grains", type=int, default=None, help="grains per cell (default 50)")
+    ap.add_argument("--axial-strain", type=float, default=None, help="default 0.04")
+    ap.add_argument("--steps", type=int, default=None, help="default 16")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    q = args.quick
+    meshes = (args.meshes or ("1x1,1x2" if q else "1x2,2x4,4x8")).split(",")
+    grains = args.grains or (30 if q else 50)
+    strain = args.axial_strain or (0.01 if q else 0.04)
+    steps = args.steps or (4 if q else 16)
+    name = "mesh_study_quick" if q else "mesh_study"
+    work = os.path.join(C.WORK, f"{name}_{grains}_{strain:g}_{steps}")
+    results = os.path.join(C.RESULTS, name)
+    os.makedirs(results, exist_ok=True)
+
+    import numpy as np
+
+    from yade_fe2.curves import read_curve
+    from yade_fe2.errors import ConvergenceError
+    from yade_fe2.fe2 import run_biaxial
+    from yade_fe2.fe2.biaxial import GemFactory
+
+    t0 = time.perf_counter()
+    runs = {}
+    for mesh in meshes:
+        out = os.path.join(work, mesh)
+        failed = os.path.join(out, "failed.json")
+        failure = None
+        C.log(f"FE² biaxial on {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
+        if os.path.exists(failed):
+            with open(failed) as f:
+                failure = json.load(f)["failure"]
+        else:
+            try:
+                run_biaxial(out, factory=GemFactory(2e5, grains=grains, seed=1), sigma3=2e5, axial_strain=strain,
+                            steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
+                            workers=args.workers, resume=True, save_cells="none", vtk=False,
+                            progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
+            except ConvergenceError as exc:
+                failure = str(exc)
+                C.log(f"  stopped: {failure}")
+                C.write_json({"failure": failure}, failed)
+        curve = read_curve(os.path.join(out, "curve.csv"))
+        runs[mesh] = {"curve": curve, "failure": failure, "out": out}
+        src = os.path.join(out, "gamma_max.png")
+        if os.path.exists(src):
+            shutil.copy(src, os.path.join(results, f"gamma_max_{mesh}.png"))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    for mesh, r in runs.items():
+        c = r["curve"]
+        a1.plot(-100 * c["eyy"], c["q"] / 1e6, label=f"{mesh} Q4")
+        a2.plot(-100 * c["eyy"], 100 * c["ev"])
+    a1.set_ylabel("deviator q [MPa]")
+    a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
+    a2.set_xlabel("axial strain ε_y [%]")
+    a1.legend()
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(os.path.join(results, "curves.png"), dpi=110)
+    plt.close(fig)
+
+    ref = runs[meshes[-1]]["curve"]
+    rows, record = [], {}
+    for mesh, r in runs.items():
+        c = r["curve"]
+        k = int(np.argmax(c["q"]))
+        n = min(len(c["q"]), len(ref["q"]))
+        pre = slice(1, min(n, k + 1))
+        diff = float(np.max(np.abs(c["q"][pre] / ref["q"][pre] - 1))) if n > 1 else float("nan")
+        record[mesh] = {"peak_q": float(c["q"][k]), "at": float(-c["eyy"][k]), "steps_done": len(c["q"]) - 1,
+                        "max_rel_diff_to_finest_before_peak": diff, "failure": r["failure"],
+                        "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1])}
+        rows.append([mesh, f"{c['q'][k] / 1e6:.4f}", f"{100 * -c['eyy'][k]:.2f}", f"{len(c['q']) - 1} / {steps}",
+                     f"{100 * diff:.2f} %", int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
+    lines = [f"# FE² mesh study{' (quick)' if q else ''}", "",
+             f"Rough platens, σ3 = 0.2 MPa, one {grains}-grain GEM cell (seed 1) at every Gauss point, "
+             f"{100 * strain:g} % in {steps} steps; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}; "
+             f"study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what they redid).", "",
+             C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to the peak",
+                         "Newton iterations", "wall [s]"], rows), "",
+             *[f"- {m} stopped: {r['failure']}" for m, r in runs.items() if r["failure"]], "",
+             "curves.png overlays the curves; gamma_max_<mesh>.png shows each mesh's shear-strain field at its last step.", ""]
+    with open(os.path.join(results, "table.md"), "w") as f:
+        f.write("\n".join(lines))
+    C.write_json(record, os.path.join(results, "table.json"))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
