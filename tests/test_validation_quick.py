@@ -90,3 +90,17 @@ def test_report_written(quick):
         assert title in text
     assert text.count("| quantity | paper | ours |") >= 2 and "| claim | paper | ours |" in text
     assert "≈ 0.17" in text and "log-log" in text and ".png)" in text
+
+
+def test_mohr_coulomb_fit_recovers_a_known_envelope():
+    """The FE² study's fit of peak states: circles tangent to τ = c + σ tanφ give back c and φ."""
+    import math
+
+    from fe2_biaxial_study import mohr_coulomb
+
+    c, phi = 0.05e6, math.radians(32.0)
+    s3 = np.array([2e5, 3e5, 4e5])
+    s1 = 2 * c * math.cos(phi) / (1 - math.sin(phi)) + s3 * (1 + math.sin(phi)) / (1 - math.sin(phi))
+    fit = mohr_coulomb(s3, s1)
+    assert fit["c"] == pytest.approx(c, rel=1e-9)
+    assert fit["phi_deg"] == pytest.approx(32.0, rel=1e-9)
