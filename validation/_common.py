@@ -267,3 +267,49 @@ def pin_solver(commit=None):
         sys.path.insert(0, tree)
     os.environ["VALIDATION_SOLVER"] = sha
     return sha
+
+
+def fe2_biaxial_run(out, factory, **kw):
+    """One resumable FE² biaxial run (``yade_fe2.fe2.run_biaxial(out, factory=factory, **kw)``)
+    for the FE² studies. A run that stops with ``ConvergenceError`` stays stopped: the error is
+    kept in ``out/failed.json`` and its converged rows are used. Returns ``(curve, failure)``."""
+    from yade_fe2.curves import read_curve
+    from yade_fe2.errors import ConvergenceError
+    from yade_fe2.fe2 import run_biaxial
+
+    failed = os.path.join(out, "failed.json")
+    failure = None
+    if os.path.exists(failed):
+        with open(failed) as f:
+            failure = json.load(f)["failure"]
+    else:
+        try:
+            run_biaxial(out, factory=factory, resume=True,
+                        progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
+        except ConvergenceError as exc:
+            failure = str(exc)
+            log(f"  stopped: {failure}")
+            write_json({"failure": failure}, failed)
+    return read_curve(os.path.join(out, "curve.csv")), failure
+
+
+def plot_fe2_curves(curves, path):
+    """Deviator and volumetric strain against axial strain of FE² curves ``{label: curve}``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    for label, c in curves.items():
+        a1.plot(-100 * c["eyy"], c["q"] / 1e6, label=label)
+        a2.plot(-100 * c["eyy"], 100 * c["ev"])
+    a1.set_ylabel("deviator q [MPa]")
+    a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
+    a2.set_xlabel("axial strain ε_y [%]")
+    a1.legend()
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -11,7 +11,6 @@ end, Figs. 19–22). The full mode's mesh is coarser than the paper's (see ``--m
     /usr/bin/python3 validation/fe2_biaxial_study.py [--quick]
 """
 import argparse
-import json
 import math
 import os
 import sys
@@ -57,9 +56,6 @@ def main(argv=None):
     import numpy as np
 
     from yade_fe2.cell import Cell
-    from yade_fe2.errors import ConvergenceError
-    from yade_fe2.curves import read_curve
-    from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
     from yade_fe2.microplots import plot_micro
 
@@ -68,22 +64,10 @@ def main(argv=None):
     for s3 in (2e5, 3e5, 4e5):
         out = os.path.join(work, f"s3_{s3 / 1e6:g}MPa")
         C.log(f"FE² biaxial σ3 = {s3 / 1e6:g} MPa: {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
-        failed = os.path.join(out, "failed.json")
-        failure = None
-        if os.path.exists(failed):  # a run that failed stays failed (its rows are kept)
-            with open(failed) as f:
-                failure = json.load(f)["failure"]
-        else:
-            try:
-                run_biaxial(out, factory=GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction), sigma3=s3,
-                            axial_strain=strain, steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
-                            workers=args.workers, resume=True, plots=True,
-                            progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
-            except ConvergenceError as exc:
-                failure = str(exc)
-                C.log(f"  stopped: {failure}")
-                C.write_json({"failure": failure}, failed)
-        curve = read_curve(os.path.join(out, "curve.csv"))
+        mode = "processes" if args.workers > 1 else "serial"
+        curve, failure = C.fe2_biaxial_run(out, GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction),
+                                           sigma3=s3, axial_strain=strain, steps=steps, mesh=mesh, mode=mode,
+                                           workers=args.workers, plots=True)
         k = int(np.argmax(curve["q"]))
         summary = {"peak_deviator": float(curve["q"][k]), "axial_strain_at_peak": float(-curve["eyy"][k]),
                    "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
@@ -91,25 +75,12 @@ def main(argv=None):
                    "failure": failure}
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
+    C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
-    for s3, r in runs.items():
-        c = r["curve"]
-        a1.plot(-100 * c["eyy"], c["q"] / 1e6, label=f"σ3 = {s3 / 1e6:g} MPa")
-        a2.plot(-100 * c["eyy"], 100 * c["ev"])
-    a1.set_ylabel("deviator q [MPa]")
-    a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
-    a2.set_xlabel("axial strain ε_y [%]")
-    a1.legend()
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(os.path.join(results, "curves.png"), dpi=110)
-    plt.close(fig)
 
     s3s = np.array(list(runs))
     s1s = np.array([s3 + r["summary"]["peak_deviator"] for s3, r in runs.items()])

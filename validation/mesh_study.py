@@ -11,7 +11,6 @@ mesh's ``gamma_max``).
     /usr/bin/python3 validation/mesh_study.py [--quick]
 """
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -42,56 +41,22 @@ def main(argv=None):
 
     import numpy as np
 
-    from yade_fe2.curves import read_curve
-    from yade_fe2.errors import ConvergenceError
-    from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
 
     t0 = time.perf_counter()
     runs = {}
     for mesh in meshes:
         out = os.path.join(work, mesh)
-        failed = os.path.join(out, "failed.json")
-        failure = None
         C.log(f"FE² biaxial on {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
-        if os.path.exists(failed):
-            with open(failed) as f:
-                failure = json.load(f)["failure"]
-        else:
-            try:
-                run_biaxial(out, factory=GemFactory(2e5, grains=grains, seed=1), sigma3=2e5, axial_strain=strain,
-                            steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
-                            workers=args.workers, resume=True, save_cells="none", vtk=False,
-                            progress=lambda k, n, rec: C.log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"))
-            except ConvergenceError as exc:
-                failure = str(exc)
-                C.log(f"  stopped: {failure}")
-                C.write_json({"failure": failure}, failed)
-        curve = read_curve(os.path.join(out, "curve.csv"))
+        curve, failure = C.fe2_biaxial_run(out, GemFactory(2e5, grains=grains, seed=1), sigma3=2e5, axial_strain=strain,
+                                           steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
+                                           workers=args.workers, save_cells="none", vtk=False)
         runs[mesh] = {"curve": curve, "failure": failure, "out": out}
         src = os.path.join(out, "gamma_max.png")
         if os.path.exists(src):
             shutil.copy(src, os.path.join(results, f"gamma_max_{mesh}.png"))
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
-    for mesh, r in runs.items():
-        c = r["curve"]
-        a1.plot(-100 * c["eyy"], c["q"] / 1e6, label=f"{mesh} Q4")
-        a2.plot(-100 * c["eyy"], 100 * c["ev"])
-    a1.set_ylabel("deviator q [MPa]")
-    a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
-    a2.set_xlabel("axial strain ε_y [%]")
-    a1.legend()
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(os.path.join(results, "curves.png"), dpi=110)
-    plt.close(fig)
+    C.plot_fe2_curves({f"{mesh} Q4": r["curve"] for mesh, r in runs.items()}, os.path.join(results, "curves.png"))
 
     ref = runs[meshes[-1]]["curve"]
     rows, record = [], {}
