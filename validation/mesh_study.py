@@ -66,19 +66,25 @@ def main(argv=None):
         n = min(len(c["q"]), len(ref["q"]))
         pre = slice(1, min(n, k + 1))
         diff = float(np.max(np.abs(c["q"][pre] / ref["q"][pre] - 1))) if n > 1 else float("nan")
+        early = [i for i in range(1, n) if -c["eyy"][i] <= 0.01 + 1e-12]
+        diff1 = float(np.max(np.abs(c["q"][early] / ref["q"][early] - 1))) if early else float("nan")
         record[mesh] = {"peak_q": float(c["q"][k]), "at": float(-c["eyy"][k]), "steps_done": len(c["q"]) - 1,
-                        "max_rel_diff_to_finest_before_peak": diff, "failure": r["failure"],
+                        "max_rel_diff_to_finest_before_peak": diff,
+                        "max_rel_diff_to_finest_to_1pc": diff1, "failure": r["failure"],
                         "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1])}
         rows.append([mesh, f"{c['q'][k] / 1e6:.4f}", f"{100 * -c['eyy'][k]:.2f}", f"{len(c['q']) - 1} / {steps}",
-                     f"{100 * diff:.2f} %", int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
+                     f"{100 * diff1:.2f} %", f"{100 * diff:.2f} %", int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
     lines = [f"# FE² mesh study{' (quick)' if q else ''}", "",
              f"Rough platens, σ3 = 0.2 MPa, one {grains}-grain GEM cell (seed 1) at every Gauss point, "
              f"{100 * strain:g} % in {steps} steps; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}; "
              f"study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what they redid).", "",
-             C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to the peak",
+             C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to ε_y = 1 %",
+                         "the same up to the peak",
                          "Newton iterations", "wall [s]"], rows), "",
              *[f"- {m} stopped: {r['failure']}" for m, r in runs.items() if r["failure"]], "",
-             "curves.png overlays the curves; gamma_max_<mesh>.png shows each mesh's shear-strain field at its last step.", ""]
+             "Read: up to 1 % the coarser meshes should approach the finest; beyond it the peak and the softening "
+             "depend on the mesh (no regularisation of localisation, as in the paper). curves.png overlays the curves; "
+             "gamma_max_<mesh>.png shows each mesh's shear-strain field at its last step.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(lines))
     C.write_json(record, os.path.join(results, "table.json"))
