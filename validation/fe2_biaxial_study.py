@@ -2,7 +2,7 @@
 
 Each pressure is one ``yade_fe2.fe2.run_biaxial`` run (rough platens, one GEM cell packed at σ3
 copied to every Gauss point), resumable: a stopped study continues where it was. Writes to
-``validation/results/fe2_biaxial[_quick]/``: ``table.md`` / ``table.json`` (peak deviator, axial
+``validation/results/fe2_biaxial_<mesh>_<grains>g_phi<φ>/`` (or ``fe2_biaxial_quick_phi<φ>``): ``table.md`` / ``table.json`` (peak deviator, axial
 strain at peak, dilatancy, the fitted c' and φ' beside the paper's 0.0486 MPa and 32.3°),
 ``curves.png`` (deviator and volumetric strain against axial strain, Fig. 16), ``mohr.png``
 (Fig. 18) and ``micro_*.png`` (force chains and velocities of the centre cell early and at the
@@ -48,7 +48,7 @@ def main(argv=None):
     grains = args.grains or (50 if q else 200)
     strain = args.axial_strain or (0.02 if q else 0.05)
     steps = args.steps or (8 if q else 25)
-    name = ("fe2_biaxial_quick" if q else "fe2_biaxial") + ("" if args.friction == 25.0 else f"_phi{args.friction:g}")
+    name = ("fe2_biaxial_quick" if q else f"fe2_biaxial_{mesh}_{grains}g") + f"_phi{args.friction:g}"
     work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
