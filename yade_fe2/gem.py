@@ -7,7 +7,9 @@ converged state with the current stick / slip status:
 ``C = dΣ/dE = Ce - Cs K⁻¹ B`` (Voigt, engineering shear; see ``src/gem_cell.hpp``).
 
 Each step starts from the committed state, so a trial step can be repeated with another
-increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it. Equilibrium is
+increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it; a repeated
+trial starts from the last converged one, corrected by its ``dU/dE`` (``options.predictor``),
+and finds the same equilibrium in fewer iterations. Equilibrium is
 found by Newton's method on the exact Jacobian with a line search (grains and stress-driven
 strains together); where it stalls (force chains buckling, grains rolling off, contacts cycling
 between stick and slip), pseudo-transient continuation restarts from the committed state:
