@@ -6,9 +6,9 @@
 Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (each resumable
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
-ours with the difference and its cause. The existing results of gem_vs_dem.py and bench_cell.py
-(validation/results/gem_vs_dem/table.md, bench_cell.md) are included by reference; ``--all``
-reruns them first.
+ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
+bench_cell.py, bench_fe2.py, fe2_biaxial_study.py, mesh_study.py: :data:`EXISTING`) are included
+by reference; ``--all`` reruns them first (hours).
 
 ``--quick`` (about 1–2 minutes with the packings cached): N = 50, 100, 200 × 2 seeds, 3 spring
 magnitudes and 3 ratios at 0.2 MPa; results in validation/results/*_quick/ and the report in
@@ -178,7 +178,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   the run. With the previous build (690d660, build hash a1cdd6de0d) about half of these biaxial
   tests stopped with ConvergenceError before γmax = 2 % and every 1600-grain cell at its second
   step (relative unbalanced force stalling just above any tol, 1e-8 … 1e-4, with no dynamic
-  relaxation); with b087f91 none raised. bench_cell.md and gem_vs_dem (section 4) predate both.
+  relaxation); with b087f91 none raised. The results of section 4 were made later, on the current
+  solver (b087f91 plus the warm start of repeated trials, which element tests do not use).
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.** E and ν scatter less than in the paper (E CoV 5.6 % at N = 50 falling to 1.2 %,
   error 4.4 % at N = 50 against the paper's ≈ 15 %; ν CoV 6–10 % against ≈ 15 %), so our cells
@@ -204,13 +205,25 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
 """
 
 
+#: Results included by reference: (command, results file); ``--all`` reruns the commands.
+EXISTING = (
+    ("gem_vs_dem.py", ("gem_vs_dem", "table.md")),
+    ("bench_cell.py", ("bench_cell.md",)),
+    ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
+    ("fe2_biaxial_study.py --grains 100 --steps 20", ("fe2_biaxial_2x4_100g_phi25", "table.md")),
+    ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
+    ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 15", ("fe2_biaxial_2x4_50g_phi15", "table.md")),
+    ("mesh_study.py", ("mesh_study", "table.md")),
+)
+
+
 def section_existing(report, rerun):
-    out = ["## 4. GEM against YADE DEM, and the solver benchmark (existing results, by reference)\n"]
-    for script, path in (("gem_vs_dem.py", os.path.join(C.RESULTS, "gem_vs_dem", "table.md")),
-                         ("bench_cell.py", os.path.join(C.RESULTS, "bench_cell.md"))):
+    out = ["## 4. GEM against YADE DEM, the benchmarks and the FE² studies (existing results, by reference)\n"]
+    for script, parts in EXISTING:
+        path = os.path.join(C.RESULTS, *parts)
         if rerun:
             C.log(f"rerunning {script} ...")
-            subprocess.run([sys.executable, os.path.join(C.HERE, script)], check=False)
+            subprocess.run([sys.executable, os.path.join(C.HERE, script.split()[0]), *script.split()[1:]], check=False)
         if os.path.exists(path):
             with open(path) as f:
                 text = f.read()
@@ -226,7 +239,7 @@ def section_existing(report, rerun):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--all", action="store_true", help="also rerun gem_vs_dem.py and bench_cell.py")
+    ap.add_argument("--all", action="store_true", help="also rerun the studies of section 4 (EXISTING)")
     ap.add_argument("--out", help="report file (default validation/REPORT.md, quick: results/REPORT_quick.md)")
     ap.add_argument("--results", help="results folder of the studies (default validation/results)")
     ap.add_argument("--structure-args", default="", help="extra arguments for structure_study.py")
