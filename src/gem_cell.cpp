@@ -228,8 +228,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         rs = 0.0;
         for (int k = 0; k < 3; ++k)
             if (stress_mask[k]) rs = std::max(rs, std::abs(stress_[k] - target[k]) / sscale);
-        // The line search merit is the 2-norm (a Newton direction always descends it), with
-        // stress errors weighted like the unbalanced force of one grain.
+        // The line search merit is the squared 2-norm of the unbalanced forces (a Newton
+        // direction always descends it); the searches add the squared stress error rs.
         merit = force_.squaredNorm() / (fscale0 * fscale0);
     };
     measure();
@@ -237,11 +237,11 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     Eigen::SparseLU<SpMat, Eigen::COLAMDOrdering<int>> lu;
     SpMat K(ndof, ndof);
     const double reg = opts.regularization * law_.kn;
-    // Factorizes the stiffness K = -dF/du (+ regularization, + the diagonal `shift`) at the
+    // Factorizes the stiffness K = -dF/du (+ regularization, + `shift` on the diagonal) at the
     // trial state.
-    auto factorize = [&](const VecX* shift) {
+    auto factorize = [&](double shift) {
         K.setFromTriplets(trip_.begin(), trip_.end());
-        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + (shift ? (*shift)[a] : 0.0);
+        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + shift;
         K.makeCompressed();
         lu.analyzePattern(K);
         lu.factorize(K);
@@ -286,7 +286,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // backtracking; false if no step length reduces the residual (state left unchanged).
     auto newton_iteration = [&](const std::array<bool, 3>& mask) {
         ++rep.iterations;
-        if (!factorize(nullptr)) return false;
+        if (!factorize(0.0)) return false;
         VecX d_u(ndof);
         Vec3 d_e;
         newton_step(mask, d_u, d_e);
@@ -331,16 +331,15 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         double norm = std::sqrt(merit + rs * rs);
         double best = norm;
         int stalled = 0;
-        VecX shift(ndof), d_u(ndof);
+        VecX d_u(ndof);
         Vec3 d_e;
         while (!(rf < opts.tol && rs < opts.tol)) {
             if (rep.iterations >= opts.max_iter) return false;
             ++rep.iterations;
             ++rep.damped_iterations;
-            shift.setConstant(mass / tau);
             bool accepted = false;
             double norm_new = norm;
-            if (factorize(&shift)) {
+            if (factorize(mass / tau)) {
                 newton_step(mask, d_u, d_e);
                 double move = 0.0;
                 for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
@@ -409,7 +408,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     }
 
     if (ok) {
-        if (!factorize(nullptr))
+        if (!factorize(0.0))
             throw std::runtime_error("singular cell stiffness at the converged state");
         VecX tmp_u(ndof);
         Vec3 tmp_e;

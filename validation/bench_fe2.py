@@ -47,7 +47,7 @@ def run(out, law, mesh, steps, grains, workers, smooth=True):
     curve = read_curve(os.path.join(out, "curve.csv"))
     wall = curve["wall_time"]
     summary["total_time"] = time.perf_counter() - t0
-    summary["setup_time"] = float(wall[0])
+    summary["setup_time"] = summary["total_time"] - float(wall[-1])  # before the solver's clock starts
     summary["step_times"] = [float(b - a) for a, b in zip(wall[:-1], wall[1:])]
     summary["iterations_per_step"] = [int(i) for i in curve["iterations"][1:]]
     return summary
@@ -91,7 +91,7 @@ def main(argv=None):
                  ["Newton iterations per step", " ".join(map(str, gem["iterations_per_step"]))],
                  ["wall time per step (cells)", f"{gem_step:.2f} s"],
                  ["time per cell solve (core-seconds)", f"{1e3 * per_solve:.1f} ms"],
-                 ["set-up: packing + consolidation", f"{gem['setup_time']:.1f} s"],
+                 ["set-up: packing, consolidation, workers (before step 0)", f"{gem['setup_time']:.1f} s"],
                  ["macro layer alone, 8x16 Q4 (elastic law), per step", f"{macro_step:.3f} s"],
                  ["extrapolated step, 512 cells", f"{full_step:.1f} s"],
                  ["extrapolated 100 steps", f"{full_step * PEER_STEPS / 60:.1f} min"],
