@@ -246,9 +246,9 @@ def report_md(res, quick):
     lines = [
         f"# Peer comparison{' (quick)' if quick else ''}: YADE FEMxDEM and ours on the same reduced problem", "",
         f"`{res.get('command', '')}` — {m.get('started', m['date'])}, {m['cores']} cores, load average "
-        f"{' / '.join(f'{x:.2f}' for x in res['load_average_at_start'])} at the start and "
-        f"{' / '.join(f'{x:.2f}' for x in res.get('load_average_at_end', [float('nan')] * 3))} at the end "
-        f"(1/5/15 min; the machine is shared with other benchmarks), "
+        f"{' / '.join(f'{x:.2f}' for x in res['load_average_at_start'])} at the start"
+        + (f" and {' / '.join(f'{x:.2f}' for x in res['load_average_at_end'])} at the end" if "load_average_at_end" in res else "")
+        + " (1/5/15 min; the machine is shared with other benchmarks), "
         f"GEM build {o['build']}, wall time {res.get('wall_time', float('nan')):.0f} s.", "",
         f"Problem: biaxialSmooth reduced — 50 mm × 100 mm, smooth platens, σ3 = {P['sigma3'] / 1e3:g} kPa, "
         f"Δε = 1e-3 per step, {P['steps']} steps, mesh {P['mesh']} = {P['points']} cells "
@@ -273,6 +273,7 @@ def report_md(res, quick):
              f"{fm(min(r['peer_cells_yade_unbalanced_min'] for r in s[1:]), '.2g')}–{fm(max(r['peer_cells_yade_unbalanced_max'] for r in s[1:]), '.2g')}", "—"],
             ["**ratio peer / ours, wall time per step**", f"**{res['ratio_peer_over_ours']:.2f}**", "(> 1: ours faster)"],
         ]), "",
+        curve_note(s), "",
         "Per step:", "",
         C.md_table(header, rows), "",
         "The peer's iterations are its while-loop count (one escript solve each; DEM calls = 1 + updates); its "
@@ -281,6 +282,19 @@ def report_md(res, quick):
         f"![curves]({name}.png)", "",
     ]
     return "\n".join(lines)
+
+
+def curve_note(s):
+    """One sentence: how far the peer's curve is from ours (generated from the per-step table)."""
+    st = [r for r in s[1:] if r["q_rel_diff"] is not None]
+    k = max(st, key=lambda r: abs(r["q_rel_diff"]))
+    dev = max(abs(r["peer_ev"] - r["ours_ev"]) for r in s[1:])
+    slow = max(s[1:], key=lambda r: r["ours_wall"])
+    return (f"Curves: the peer's deviator differs from ours by at most {100 * abs(k['q_rel_diff']):.1f} % of ours "
+            f"(step {k['step']}, ε_y = {100 * k['axial_strain']:.1f} %), its ε_v by at most {100 * dev:.3f} % (absolute). "
+            f"The peer's Newton iterations go from {s[1]['peer_iterations']} to {max(r['peer_iterations'] for r in s[1:])} "
+            f"per step, ours stay at {min(r['ours_iterations'] for r in s[1:])}–{max(r['ours_iterations'] for r in s[1:])}; "
+            f"our slowest step is step {slow['step']} ({slow['ours_wall']:.1f} s against the peer's {slow['peer_wall']:.1f} s).")
 
 
 def plot(res, path):
