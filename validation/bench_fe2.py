@@ -14,8 +14,16 @@ full size is timed separately with an elastic law and added):
     step time(512 cells) ≈ macro time per step(8×16) + cell time per step(reduced) × 512 / points
 
 Writes ``validation/results/bench_fe2.md`` / ``.json``; ``--quick`` runs a smaller reduced
-mesh and fewer steps. Where ``esys.escript`` (Debian's python3-escript) is importable, a reduced
-peer run is not attempted by this script: the peer's figure above is the baseline.
+mesh and fewer steps.
+
+Where Debian's python3-escript is installed (``esys.escript`` importable with its
+``run-escript3`` environment), the same run also **measures** the peer on the reduced problem:
+``validation/peer_study.py``'s ``compare()`` runs YADE FEMxDEM and ours on the reduced mesh and
+steps, with the same worker count and the same 400-disk cell at every point (the peer's
+prepareRVE.py recipe with a constant kn, imported into ours), and the measured ratio of their
+wall times per step is printed beside the extrapolated one above (whose peer figure is the
+92 s/step of peers.md and whose cells are ours). ``--no-peer`` skips it; without escript it is
+skipped with a note.
 """
 import argparse
 import os
@@ -53,10 +61,35 @@ def run(out, law, mesh, steps, grains, workers, smooth=True):
     return summary
 
 
+def reduced_peer(mesh, steps, workers, skip=False):
+    """The peer and ours on the reduced problem, measured now (``peer_study.compare``), or why not."""
+    if skip:
+        return {"skipped": "--no-peer"}
+    import peer_study
+
+    if not peer_study.peer_available():
+        return {"skipped": "python3-escript is not installed (apt-get install -y python3-escript)"}
+    C.log(f"peer on the reduced problem: {mesh}, {steps} steps, {workers} processes (and ours on its cells)")
+    try:
+        r = peer_study.compare(mesh, steps, workers, work=os.path.join(C.WORK, "bench_fe2", "peer"))
+    except Exception as exc:  # the peer is optional here: report, do not lose the benchmark
+        C.log(f"  the peer run failed: {exc!r}")
+        return {"skipped": f"the peer run failed: {exc!r}"}
+    st = r["steps"][1:]
+    return {"mesh": mesh, "points": r["problem"]["points"], "steps": steps, "workers": workers,
+            "grains": r["problem"]["cell"]["grains"], "peer_step_time": r["peer"]["step_time"],
+            "ours_step_time": r["ours"]["step_time"], "ratio": r["ratio_peer_over_ours"],
+            "peer_iterations": [x["peer_iterations"] for x in st], "ours_iterations": [x["ours_iterations"] for x in st],
+            "peer_cells_rel_unbalanced_max": max(x["peer_cells_rel_unbalanced_max"] for x in st),
+            "ours_cells_rel_unbalanced_max": max(x["ours_cells_rel_unbalanced_max"] for x in st),
+            "q_rel_diff_last": st[-1]["q_rel_diff"]}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="reduced mesh 1x2, 3 steps")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-peer", action="store_true", help="skip the measured peer run on the reduced problem")
     args = ap.parse_args(argv)
     mesh, steps = ("1x2", 3) if args.quick else ("2x4", 5)
     work = os.path.join(C.WORK, "bench_fe2")
@@ -100,6 +133,24 @@ def main(argv=None):
              ]), "",
              "The peer's cells are not in equilibrium when read and its Newton test is 1e-2 on "
              "displacements; ours are in static equilibrium to 1e-8 at every iteration.", ""]
+    peer = reduced_peer(mesh, steps, args.workers, skip=args.no_peer)
+    res["peer_reduced"] = peer
+    if peer.get("ratio") is not None:
+        lines += [f"Measured in this run on the reduced problem ({peer['mesh']} = {peer['points']} cells of the peer's "
+                  f"{peer['grains']}-disk RVE (prepareRVE.py recipe, constant kn) in both codes, {steps} steps, "
+                  f"{args.workers} processes each; `validation/peer_study.py`):", "",
+                  C.md_table(["quantity", "value"], [
+                      ["peer (YADE FEMxDEM) wall time per step", f"{peer['peer_step_time']:.2f} s"],
+                      ["ours on the same cells, wall time per step", f"{peer['ours_step_time']:.2f} s"],
+                      ["**measured ratio peer / ours (same reduced problem)**", f"**{peer['ratio']:.2f}x**"],
+                      ["extrapolated ratio above (512 cells, our cells, peer 92 s/step)", f"{ratio:.2f}x"],
+                      ["peer's Newton iterations per step", " ".join(map(str, peer["peer_iterations"]))],
+                      ["ours, Newton iterations per step (same cells)", " ".join(map(str, peer["ours_iterations"]))],
+                      ["peer's cells: max relative unbalanced force when read", f"{peer['peer_cells_rel_unbalanced_max']:.2g}"],
+                      ["ours: max relative unbalanced force", f"{peer['ours_cells_rel_unbalanced_max']:.2g}"],
+                  ]), ""]
+    else:
+        lines += [f"Peer not measured in this run: {peer.get('skipped')}", ""]
     name = "bench_fe2_quick" if args.quick else "bench_fe2"
     os.makedirs(C.RESULTS, exist_ok=True)
     with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
