@@ -205,6 +205,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     else
         du_.setZero(ndof);
     e_ = de;
+    const VecX du_start = du_;
     evaluate(true);
     const std::array<bool, 3> no_mask = {false, false, false};
     // Largest change of a stress-driven strain in one iteration: twice the driven strain
@@ -398,9 +399,10 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         if (rep.iterations >= newton_budget || !newton_iteration(stress_mask)) break;
     }
     if (!ok) {
-        // The continuation starts again from the committed state: the damped path from there,
-        // not Newton's last jump, decides which equilibrium the cell settles in.
-        du_.setZero();
+        // The continuation starts again from Newton's starting point (the predicted fluctuation,
+        // or the committed state): the damped path from there, not Newton's last jump, decides
+        // which equilibrium the cell settles in.
+        du_ = du_start;
         e_ = de;
         evaluate(true);
         measure();

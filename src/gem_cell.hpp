@@ -54,7 +54,7 @@ enum Status : int { Open = 0, Stick = 1, Slip = 2 };
 struct SolveOptions {
     double tol = 1e-8;          // relative unbalanced force and stress-control tolerance
     int max_iter = 200;         // Newton and pseudo-transient iterations of one solve
-    int newton_iter = 25;       // Newton iterations before pseudo-transient continuation
+    int newton_iter = 5;        // Newton iterations before pseudo-transient continuation
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
     double ptc_tau0 = 1.0;      // initial pseudo time step of the continuation
@@ -62,7 +62,7 @@ struct SolveOptions {
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
     int ptc_stall = 10;         // steps without a new low residual before tau restarts
-    int predictor = 1;          // Newton's start: 0 affine, 1 warm from the last converged
+    int predictor = 2;          // Newton's start: 0 affine, 1 warm from the last converged
                                 // solve of the step, 2 also the committed dU/dE (Cell::solve)
 };
 

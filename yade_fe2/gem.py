@@ -12,7 +12,7 @@ trial starts from the last converged one, corrected by its ``dU/dE`` (``options.
 and finds the same equilibrium in fewer iterations. Equilibrium is
 found by Newton's method on the exact Jacobian with a line search (grains and stress-driven
 strains together); where it stalls (force chains buckling, grains rolling off, contacts cycling
-between stick and slip), pseudo-transient continuation restarts from the committed state:
+between stick and slip), pseudo-transient continuation restarts from Newton's predicted start:
 iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
 in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
 falling residual (``damped_iterations`` counts them). A step that does not converge is cut in
@@ -60,21 +60,22 @@ class SolverOptions:
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
     predictor : int
-        Where Newton starts: 0 the affine state; 1 (default) the last converged trial of the
-        same step corrected by its ``dU/dE`` for the change of increment, when that change is at
-        most half the increment (FE² Newton iterations); 2 also, for a step's first trial, the
-        committed ``dU/dE`` times the increment (fewer iterations before the peak, but a
-        different, not more robust, path after it).
+        Where Newton (and, if it stalls, the continuation) starts: 0 the affine state; 1 the
+        last converged trial of the same step corrected by its ``dU/dE`` for the change of
+        increment, when that change is at most half the increment (FE² Newton iterations), else
+        the affine state; 2 (default) as 1, but a step's first trial starts from the committed
+        ``dU/dE`` times the increment (12× cheaper FE² cell solves than 1, see
+        validation/results/bench_fe2_quick.md; post-peak element-test paths differ).
     """
 
     tol: float = 1e-8
     max_iter: int = 200
-    newton_iter: int = 25
+    newton_iter: int = 5
     max_cuts: int = 8
     margin: float = 0.25
     max_margin: float = 3.0
     regularization: float = 1e-10
-    predictor: int = 1
+    predictor: int = 2
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
