@@ -8,7 +8,8 @@ core = Pybind11Extension(
     "yade_fe2._core",
     sorted(glob("src/*.cpp")),
     depends=sorted(glob("src/*.hpp")),
-    include_dirs=["src", "/usr/include/eigen3"],
+    include_dirs=["src", "/usr/include/eigen3", "/usr/include/suitesparse"],
+    libraries=["klu", "amd", "colamd", "btf", "suitesparseconfig"],
     cxx_std=17,
     extra_compile_args=["-O3", "-DNDEBUG"],
 )

@@ -2,7 +2,8 @@
 // statically condensed homogenized tangent. See gem_cell.hpp for the formulation.
 #include "gem_cell.hpp"
 
-#include <Eigen/SparseLU>
+#include "sparse_lu.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -235,18 +236,40 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     };
     measure();
 
-    Eigen::SparseLU<SpMat, Eigen::COLAMDOrdering<int>> lu;
+    SparseLU lu;
     SpMat K(ndof, ndof);
     const double reg = opts.regularization * law_.kn;
     // Factorizes the stiffness K = -dF/du (+ regularization, + `shift` on the diagonal) at the
-    // trial state.
-    auto factorize = [&](double shift) {
-        K.setFromTriplets(trip_.begin(), trip_.end());
+    // trial state; `fresh` chooses new pivots even where the pattern has not changed.
+    // The matrix pattern holds the blocks of every pair that has been in contact in this solve,
+    // open now or not, so that it settles after a few iterations and the factorization keeps
+    // its analysis and pivots from then on.
+    SpMat pattern(ndof, ndof), A(ndof, ndof);
+    std::vector<char> in_pattern(pairs_.size(), 0);
+    auto update_pattern = [&]() {
+        bool grown = pattern.nonZeros() == 0;
+        for (std::size_t c = 0; c < pairs_.size(); ++c)
+            if (status_[c] != Open && !in_pattern[c]) in_pattern[c] = 1, grown = true;
+        if (!grown) return;
+        std::vector<Eigen::Triplet<double>> zeros;
+        zeros.reserve(ndof + 36 * pairs_.size());
+        for (int a = 0; a < ndof; ++a) zeros.emplace_back(a, a, 0.0);
+        for (std::size_t c = 0; c < pairs_.size(); ++c) {
+            if (!in_pattern[c]) continue;
+            const int ij[2] = {3 * pairs_[c].i, 3 * pairs_[c].j};
+            for (int a : ij)
+                for (int b : ij)
+                    for (int r = 0; r < 3; ++r)
+                        for (int q = 0; q < 3; ++q) zeros.emplace_back(a + r, b + q, 0.0);
+        }
+        pattern.setFromTriplets(zeros.begin(), zeros.end());
+    };
+    auto factorize = [&](double shift, bool fresh = false) {
+        update_pattern();
+        A.setFromTriplets(trip_.begin(), trip_.end());
+        K = A + pattern;
         for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + shift;
-        K.makeCompressed();
-        lu.analyzePattern(K);
-        lu.factorize(K);
-        return lu.info() == Eigen::Success;
+        return lu.factorize(K, fresh);
     };
     MatX kinv_b;  // K^-1 B of the last newton_step
     // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
@@ -410,7 +433,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     }
 
     if (ok) {
-        if (!factorize(0.0))
+        if (!factorize(0.0, true))
             throw std::runtime_error("singular cell stiffness at the converged state");
         VecX tmp_u(ndof);
         Vec3 tmp_e;

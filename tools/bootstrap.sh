@@ -3,7 +3,7 @@
 # installs yade-fe2 itself for Debian's /usr/bin/python3, so that `yade`, `yade-batch` and
 # `/usr/bin/python3` all import it. Idempotent: a second run only rebuilds the package.
 #
-# Debian provides YADE, numpy, scipy, matplotlib, h5py, mpi4py, pybind11 and Eigen; PyPI provides
+# Debian provides YADE, numpy, scipy, matplotlib, h5py, mpi4py, pybind11, Eigen and SuiteSparse (KLU); PyPI provides
 # scikit-fem only, installed with --no-deps so that pip never replaces Debian's numpy or scipy.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 PY=/usr/bin/python3
 SKFEM_VERSION=12.0.2
 DEBS=(yade python3-yade g++ make python3-dev python3-pip python3-setuptools python3-wheel
-      python3-pybind11 pybind11-dev libeigen3-dev python3-numpy python3-scipy
+      python3-pybind11 pybind11-dev libeigen3-dev libsuitesparse-dev python3-numpy python3-scipy
       python3-matplotlib python3-h5py python3-mpi4py openmpi-bin python3-pytest python3-tqdm)
 
 missing=()

@@ -1,0 +1,44 @@
+// Sparse LU of the cell stiffness by SuiteSparse KLU, keeping the symbolic analysis and the pivot
+// sequence while the sparsity pattern does not change (the iterations of one solve): a numeric
+// refactorization then costs about 60 % of a fresh factorization. A refactorization whose
+// pivots degrade (reciprocal pivot growth or condition estimate falling far below those of the
+// last fresh factorization) is redone from scratch, so results never rest on a stale pivoting.
+#pragma once
+
+#include <Eigen/Dense>
+#include <Eigen/Sparse>
+#include <vector>
+
+namespace gem {
+
+class SparseLU {
+public:
+    using Matrix = Eigen::SparseMatrix<double, Eigen::ColMajor, int>;
+    SparseLU();
+    ~SparseLU();
+    SparseLU(const SparseLU&) = delete;
+    SparseLU& operator=(const SparseLU&) = delete;
+
+    // Factorizes a compressed square matrix; false if it is numerically singular. With `fresh`,
+    // pivots are chosen anew even if the pattern is unchanged.
+    bool factorize(const Matrix& A, bool fresh = false);
+    // Solves A X = B for the last factorized A (every column of B).
+    Eigen::MatrixXd solve(const Eigen::MatrixXd& B) const;
+
+    int fresh_factorizations() const { return fresh_; }
+    int refactorizations() const { return refactor_; }
+
+private:
+    bool same_pattern(const Matrix& A) const;
+    bool full_factor(const Matrix& A);
+    void release();
+
+    struct State;  // KLU's common block and its symbolic and numeric objects
+    State* klu_;
+    std::vector<int> outer_, inner_;
+    double rcond_fresh_ = 0.0;
+    int n_ = 0;
+    int fresh_ = 0, refactor_ = 0;
+};
+
+}  // namespace gem
