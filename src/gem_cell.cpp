@@ -433,20 +433,39 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     }
 
     if (ok) {
-        if (!factorize(0.0, true))
-            throw std::runtime_error("singular cell stiffness at the converged state");
-        VecX tmp_u(ndof);
-        Vec3 tmp_e;
-        tangent_ = newton_step(no_mask, tmp_u, tmp_e);
-        // Grains held by fewer than two contacts have undetermined (regularized) fluctuations:
-        // they are not predicted.
-        trial_predictor_ = -kinv_b;
+        // Grains held by fewer than two contacts carry no force at equilibrium and their
+        // rotation is undetermined (only the regularization fixes it, so iterations can spin
+        // them arbitrarily): their rotation increment is reset to zero, kept only if that would
+        // unbalance the cell.
         std::vector<int> held(n_, 0);
         for (std::size_t c = 0; c < pairs_.size(); ++c)
             if (status_[c] != Open) {
                 ++held[pairs_[c].i];
                 ++held[pairs_[c].j];
             }
+        const VecX du_converged = du_;
+        bool pinned = false;
+        for (int a = 0; a < n_; ++a)
+            if (held[a] < 2 && du_[3 * a + 2] != 0.0) {
+                du_[3 * a + 2] = 0.0;
+                pinned = true;
+            }
+        if (pinned) {
+            evaluate(true);
+            measure();
+            if (!(rf < opts.tol && rs < opts.tol)) {
+                du_ = du_converged;
+                evaluate(true);
+                measure();
+            }
+        }
+        if (!factorize(0.0, true))
+            throw std::runtime_error("singular cell stiffness at the converged state");
+        VecX tmp_u(ndof);
+        Vec3 tmp_e;
+        tangent_ = newton_step(no_mask, tmp_u, tmp_e);
+        // The fluctuations of those grains are not predicted either.
+        trial_predictor_ = -kinv_b;
         for (int a = 0; a < n_; ++a)
             if (held[a] < 2) trial_predictor_.middleRows(3 * a, 3).setZero();
         compute_closing_bound();

@@ -223,3 +223,24 @@ def test_warm_start_of_repeated_trials(packed60):
     assert rw.iterations <= 2 < rc.iterations
     np.testing.assert_allclose(rw.stress, rc.stress, rtol=0, atol=1e-9 * abs(rc.stress).max())
     np.testing.assert_allclose(rw.tangent, rc.tangent, rtol=0, atol=1e-7 * abs(rc.tangent).max())
+
+
+def test_weakly_held_grains_do_not_spin(packed60):
+    """Grains held by fewer than two contacts carry no force at equilibrium and their rotation
+    is undetermined: the solver leaves it unchanged, and the cell stays in equilibrium (before
+    the fix this test failed at its first step, r dθ = 4e-8 m on such a grain; a saved cell held
+    7e6 rad on one)."""
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    weak_steps = 0
+    for _ in range(10):
+        r = gem.trial([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
+        f = gem.trial_fields()
+        loaded = f["status"] != 0
+        held = np.bincount(np.concatenate([f["i"][loaded], f["j"][loaded]]), minlength=len(f["fluctuation"]))
+        weak = held < 2
+        weak_steps += int(weak.any())
+        np.testing.assert_array_equal(f["fluctuation"][weak, 2], 0.0)
+        assert r.residual < 1e-8
+        gem.commit()
+        assert equilibrium_residual(gem.cell()) < 1e-8
+    assert weak_steps > 0  # the test saw such grains
