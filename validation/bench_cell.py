@@ -12,8 +12,8 @@ iteration against one sparse factorization as the cell grows.
    sequence of inertial numbers; the rate at which halving changes the stress ratio by < 1 % up
    to the first peak.
 3. For N = 50 ... 1600 (cells packed once, cached in validation/work/): time of one Newton
-   iteration of a small mixed-control step against one SciPy ``splu`` (SuperLU, COLAMD, like
-   the core's Eigen SparseLU) of the stick stiffness matrix assembled in Python from the same
+   iteration of a small mixed-control step against one SciPy ``splu`` (SuperLU, COLAMD; the
+   core refactorizes with KLU, see src/sparse_lu.hpp) of the stick stiffness matrix assembled in Python from the same
    contacts (3N x 3N, the pattern of the core's matrix; the core's own factorization cannot be
    timed from Python).
 
@@ -264,7 +264,7 @@ def main(argv=None):
     lines += ["## Newton iteration vs one sparse factorization", "",
               "Mixed-control step of -1e-5 axial strain from the isotropic equilibrium; per iteration = "
               "(step time - time of a zero step) / iterations. `splu`: SciPy SuperLU (COLAMD) of the stick "
-              "stiffness assembled in Python from the same contacts (the core's Eigen SparseLU cannot be timed "
+              "stiffness assembled in Python from the same contacts (the core's KLU cannot be timed "
               "from Python).", "",
               C.md_table(["N", "contacts", "3N", "nnz K", "nnz L+U", "Newton it.", "step [ms]", "zero step [ms]",
                           "per iteration [ms]", "splu [ms]", "LU solve 4 rhs [ms]", "iteration / splu"],
