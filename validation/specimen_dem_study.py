@@ -37,7 +37,9 @@ transform of the field), found in (0°, 90°) and (90°, 180°) separately (the 
 FE² side: the FE² run of ``validation/fe2_biaxial_study.py`` at σ3 = 0.2 MPa (5 cm × 10 cm,
 rough platens, 2 × 4 Q4, one 100-grain cell, φ = 25°, 5 % in 20 steps) is reused from
 ``validation/work/`` if it is there (else it is run, ≈ 2 min); the 50-grain one is shown too if
-present, and the 4 × 8 one of ``validation/mesh_study.py`` (50-grain cells). Their band angles
+present, the 4 × 8 one of ``validation/mesh_study.py`` (50-grain cells), and the 4 × 8 one with
+200-grain cells (the paper's cell size; ``fe2_biaxial_study.py --mesh 4x8 --grains 200
+--steps 20``). Their band angles
 are measured with the same Radon transform on their Gauss points (32 or 128: coarse). The
 element tests of single cells (``particle_count_study``, ``gem_vs_dem``) are quoted beside.
 
@@ -79,6 +81,7 @@ FE2_DIRS = {  # existing FE² runs of fe2_biaxial_study.py at σ3 = 0.2 MPa, φ 
     "FE² 2x4 Q4, 100-grain cells": ["fe2_biaxial_2x4_100g_phi25_2x4_100_0.05_20", "fe2_biaxial_2x4_100_0.05_20"],
     "FE² 2x4 Q4, 50-grain cells": ["fe2_biaxial_2x4_50g_phi25_2x4_50_0.04_16"],
     "FE² 4x8 Q4, 50-grain cells": ["mesh_study_50_0.04_16/4x8"],  # validation/mesh_study.py
+    "FE² 4x8 Q4, 200-grain cells": ["fe2_biaxial_4x8_200g_phi25_4x8_200_0.05_20"],  # the paper's cell size
 }
 
 
