@@ -347,7 +347,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // reached a new low in ptc_stall steps at a Newton-like tau (contact states cycling), tau
     // restarts from tau0. False when out of iterations, when tau collapses, or when grains move
     // beyond the candidate margin (rep.needs_refresh).
-    auto ptc = [&](const std::array<bool, 3>& mask) {
+    auto ptc = [&](const std::array<bool, 3>& mask, int max_iter) {
         const double tau0 = opts.ptc_tau0, tau_min = 1e-6 * tau0, tau_newton = 1e4 * tau0;
         const double max_move = opts.ptc_max_move * (n_ ? r_.mean() : 1.0);
         const double mass = opts.ptc_mass * (law_.kn + law_.kt);
@@ -358,7 +358,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         VecX d_u(ndof);
         Vec3 d_e;
         while (!(rf < opts.tol && rs < opts.tol)) {
-            if (rep.iterations >= opts.max_iter) return false;
+            if (rep.iterations >= max_iter) return false;
             ++rep.iterations;
             ++rep.damped_iterations;
             bool accepted = false;
@@ -429,7 +429,16 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         e_ = de;
         evaluate(true);
         measure();
-        ok = ptc(stress_mask);
+        ok = ptc(stress_mask, opts.max_iter);
+        if (!ok && !rep.needs_refresh && du_start.any()) {
+            // A predicted start can lie on the far side of an instability: once more from the
+            // committed state, with a budget of its own.
+            du_.setZero();
+            e_ = de;
+            evaluate(true);
+            measure();
+            ok = ptc(stress_mask, rep.iterations + opts.max_iter);
+        }
     }
 
     if (ok) {
