@@ -274,7 +274,9 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     MatX kinv_b;  // K^-1 B of the last newton_step
     // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
     // the components in `mask` driven to their targets (the others keep their strain).
-    auto newton_step = [&](const std::array<bool, 3>& mask, VecX& d_u, Vec3& d_e) {
+    // `damping` (pseudo-transient steps) adds damping x the affine stiffness to the diagonal of
+    // the stress-driven strains, as the pseudo mass does for the grains.
+    auto newton_step = [&](const std::array<bool, 3>& mask, VecX& d_u, Vec3& d_e, double damping = 0.0) {
         MatX rhs(ndof, 4);
         rhs.col(0) = force_;
         rhs.rightCols(3) = B_;
@@ -293,6 +295,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             for (int a = 0; a < nf; ++a) {
                 b[a] = target[fr[a]] - stress_[fr[a]] - sF[fr[a]];
                 for (int c = 0; c < nf; ++c) A(a, c) = Chat(fr[a], fr[c]);
+                A(a, a) += damping * std::abs(Ce_(fr[a], fr[a]));
             }
             const VecX x = A.fullPivLu().solve(b);
             for (int a = 0; a < nf; ++a) d_e[fr[a]] = x[a];
@@ -364,7 +367,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             bool accepted = false;
             double norm_new = norm;
             if (factorize(mass / tau)) {
-                newton_step(mask, d_u, d_e);
+                newton_step(mask, d_u, d_e, mass / tau / (law_.kn + law_.kt));
                 double move = 0.0;
                 for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
                 if (move <= max_move) {
