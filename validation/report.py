@@ -7,7 +7,8 @@ Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
-bench_cell.py, bench_fe2.py, fe2_biaxial_study.py, mesh_study.py: :data:`EXISTING`) are included
+bench_cell.py, bench_fe2.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
+specimen_dem_study.py: :data:`EXISTING`) are included
 by reference; ``--all`` reruns them first (hours).
 
 ``--quick`` (about 1–2 minutes with the packings cached): N = 50, 100, 200 × 2 seeds, 3 spring
@@ -173,24 +174,23 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The studies ran on the committed solver of b087f91 (the PTC merge), built privately
-  under validation/work/ because the working tree's extension was being rebuilt by others during
-  the run. With the previous build (690d660, build hash a1cdd6de0d) about half of these biaxial
-  tests stopped with ConvergenceError before γmax = 2 % and every 1600-grain cell at its second
-  step (relative unbalanced force stalling just above any tol, 1e-8 … 1e-4, with no dynamic
-  relaxation); with b087f91 none raised. The results of section 4 were made later, on the current
-  solver (b087f91 plus the warm start of repeated trials, which element tests do not use).
+- **Solver.** The studies ran on the solver of ae681b3 (KLU factorization, continuation from
+  the predicted start, damped stress-driven strains), built privately under validation/work/.
+  No test failed or reached the 120 s cap. The previous report (b087f91) had four of the five
+  1600-grain tests stopped at the cap before γmax = 2 %; before it, 690d660 stopped about half
+  of the tests with ConvergenceError. The particle-count study took 422 s for its 30 tests.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
-- **Cell size.** E and ν scatter less than in the paper (E CoV 5.6 % at N = 50 falling to 1.2 %,
-  error 4.4 % at N = 50 against the paper's ≈ 15 %; ν CoV 6–10 % against ≈ 15 %), so our cells
-  converge with N sooner than the paper's. The stress ratio at γmax = 2 % scatters more (CoV
-  up to 9.5 % for N ≥ 200 against the paper's ≤ 5 %; errors 3–10 % against ≤ 1 %): it sits on the knee of the curve
-  (γmax = 2 % is at 1.2–1.3 % axial strain, 0.1–0.2 % before the peak), where one cell's slip
-  event changes it by several % (N = 200 seed 4: 2.99 against 2.38–2.63 for the others); at
-  γmax = 1 % the CoV is 0.8–7 %. **Reduced scope:** at most 120 s of GEM per test (the 30 tests
-  then take about 15 minutes); four of the five 1600-grain tests stopped at γmax = 1.2–2.0 %,
-  so the σ1/σ3 reference at γmax = 2 % is N = 800 (σ1/σ3 at γmax = 1 % and E, ν use N = 1600).
-  Step size: halving the 0.1 % step changes σ1/σ3 at γmax = 2 % by 0.09 % (N = 200, seed 1).
+- **Cell size.**
+  - E and ν scatter less than in the paper, so our cells converge with N sooner:
+    - E: CoV 5.6 % at N = 50 falling to 1.2 %; error 4.4 % at N = 50 (paper ≈ 15 %).
+    - ν: CoV 2–10 % (paper ≈ 10–15 %).
+  - The stress ratio at γmax = 2 % scatters more than in the paper: CoV 9.3, 3.5, 9.7, 4.0, 4.9
+    and 3.0 % for N = 50 … 1600 (paper ≤ 5 % for N ≥ 200); errors against the N = 1600 mean 2–8 %
+    (paper ≤ 1 %). It sits on the knee of the curve (γmax = 2 % is at 1.2–1.3 % axial strain,
+    0.1–0.2 % before the peak), where one cell's slip event changes it by several %: N = 200,
+    seed 4 gives 2.99 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
+  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.09 % (N = 200, seed 1;
+    measured on b087f91).
 - **Springs.** The log-log slope of E against √(kn² + kt²) is 0.83–0.90, not 1. Checked cause:
   the cell is repacked at 0.2 MPa for each spring pair, and softer springs pack denser
   (kn × 0.25: e = 0.137, Z = 4.61; kn × 1: e = 0.183, Z = 4.25; kn × 4: e = 0.184, Z = 4.03), so
@@ -198,9 +198,18 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   the pure scaling). E depends on kt/kn (× 2 from 0.1 to 1.0), against the paper's "hardly": an
   affine (Voigt) estimate for isotropic 2D contacts already gives E' ∝ kn (1 + α)/(3 + α) (× 1.41
   over that range) and ν = (1 − α)/4, so a strong dependence is expected; the paper's claim is
-  not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.85 at
+  not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
+- **Section 4 (by reference).**
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells) gives φ' = 32.3° (paper 32.3°) and
+    c' = −0.03 MPa (paper 0.049). Two of the three peaks are lower bounds: every run stops
+    after 2–3.75 % axial strain, when the macro Newton stagnates.
+  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa to within 2 % in q up to 1 %
+    axial strain. Coarser FE² meshes overestimate the DEM peak by 34–64 %. The DEM specimen
+    forms an X of bands at 46–56°; no FE² run forms a band.
+  - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells, ours
+    is faster and its cells are in equilibrium (see peer_study.md and bench_fe2.md).
 
 """
 
@@ -210,10 +219,14 @@ EXISTING = (
     ("gem_vs_dem.py", ("gem_vs_dem", "table.md")),
     ("bench_cell.py", ("bench_cell.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
+    ("bench_fe2.py", ("bench_fe2.md",)),
+    ("peer_study.py", ("peer_study.md",)),
+    ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 100 --steps 20", ("fe2_biaxial_2x4_100g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 15", ("fe2_biaxial_2x4_50g_phi15", "table.md")),
     ("mesh_study.py", ("mesh_study", "table.md")),
+    ("specimen_dem_study.py", ("specimen_dem", "table.md")),
 )
 
 
