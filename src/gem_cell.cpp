@@ -428,18 +428,18 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         // The continuation starts again from Newton's starting point (the predicted fluctuation,
         // or the committed state): the damped path from there, not Newton's last jump, decides
         // which equilibrium the cell settles in.
-        du_ = du_start;
-        e_ = de;
-        evaluate(true);
-        measure();
+        auto restart = [&](const VecX& u0) {
+            du_ = u0;
+            e_ = de;
+            evaluate(true);
+            measure();
+        };
+        restart(du_start);
         ok = ptc(stress_mask, opts.max_iter);
         if (!ok && !rep.needs_refresh && du_start.any()) {
             // A predicted start can lie on the far side of an instability: once more from the
             // committed state, with a budget of its own.
-            du_.setZero();
-            e_ = de;
-            evaluate(true);
-            measure();
+            restart(VecX::Zero(ndof));
             ok = ptc(stress_mask, rep.iterations + opts.max_iter);
         }
     }
@@ -447,8 +447,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     if (ok) {
         // Grains held by fewer than two contacts carry no force at equilibrium and their
         // rotation is undetermined (only the regularization fixes it, so iterations can spin
-        // them arbitrarily): their rotation increment is reset to zero, kept only if that would
-        // unbalance the cell.
+        // them arbitrarily): their rotation increment is reset to zero unless that unbalances
+        // the cell.
         std::vector<int> held(n_, 0);
         for (std::size_t c = 0; c < pairs_.size(); ++c)
             if (status_[c] != Open) {

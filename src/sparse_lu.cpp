@@ -46,7 +46,6 @@ bool SparseLU::full_factor(const Matrix& A) {
     if (klu_->numeric) klu_free_numeric(&klu_->numeric, &klu_->c);
     klu_->numeric = klu_factor(Ap, Ai, Ax, klu_->symbolic, &klu_->c);
     if (!klu_->numeric || klu_->c.status != KLU_OK) return false;
-    ++fresh_;
     klu_rcond(klu_->symbolic, klu_->numeric, &klu_->c);
     rcond_fresh_ = klu_->c.rcond;
     return rcond_fresh_ > 0.0;
@@ -70,7 +69,6 @@ bool SparseLU::factorize(const Matrix& A, bool fresh) {
     if (fresh || !klu_->numeric) return full_factor(A);
     if (!klu_refactor(Ap, Ai, Ax, klu_->symbolic, klu_->numeric, &klu_->c) || klu_->c.status != KLU_OK)
         return full_factor(A);
-    ++refactor_;
     klu_rcond(klu_->symbolic, klu_->numeric, &klu_->c);
     // The old pivot order may have gone bad for the new values: start afresh.
     if (!(klu_->c.rcond > 1e-3 * rcond_fresh_)) return full_factor(A);

@@ -25,9 +25,6 @@ public:
     // Solves A X = B for the last factorized A (every column of B).
     Eigen::MatrixXd solve(const Eigen::MatrixXd& B) const;
 
-    int fresh_factorizations() const { return fresh_; }
-    int refactorizations() const { return refactor_; }
-
 private:
     bool same_pattern(const Matrix& A) const;
     bool full_factor(const Matrix& A);
@@ -38,7 +35,6 @@ private:
     std::vector<int> outer_, inner_;
     double rcond_fresh_ = 0.0;
     int n_ = 0;
-    int fresh_ = 0, refactor_ = 0;
 };
 
 }  // namespace gem
