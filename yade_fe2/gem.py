@@ -64,8 +64,10 @@ class SolverOptions:
         last converged trial of the same step corrected by its ``dU/dE`` for the change of
         increment, when that change is at most half the increment (FE² Newton iterations), else
         the affine state; 2 (default) as 1, but a step's first trial starts from the committed
-        ``dU/dE`` times the increment (12× cheaper FE² cell solves than 1, see
-        validation/results/bench_fe2_quick.md; post-peak element-test paths differ).
+        ``dU/dE`` times the increment (with the continuation starting there too, the cell
+        solves of ``validation/bench_fe2.py --quick`` took 92 ms against 1134 ms with 1 and the
+        continuation from the committed state, measured once in development; post-peak
+        element-test paths differ).
     """
 
     tol: float = 1e-8
