@@ -59,6 +59,9 @@ void Cell::evaluate(bool jacobian) {
     force_.setZero(3 * n_);
     fn_.setZero(m);
     ft_.setZero(m);
+    ft_trial_.setZero(m);
+    ft_limit_.setZero(m);
+    slide_geometry_.setZero(m, 5);
     status_.assign(m, Open);
     bonded_.assign(m, 0);
     Vec3 S = Vec3::Zero();
@@ -107,6 +110,9 @@ void Cell::evaluate(bool jacobian) {
 
         fn_[c] = fn;
         ft_[c] = ft;
+        ft_trial_[c] = ft_trial;
+        ft_limit_[c] = limit;
+        slide_geometry_.row(c) << t[0], t[1], 1.0 - dl.dot(n) / d, l0[0], l0[1];
         status_[c] = slip ? Slip : Stick;
         bonded_[c] = bonded;
         const Vec2 f = fn * n + ft * t;
@@ -177,6 +183,74 @@ void Cell::evaluate(bool jacobian) {
         Ce_ = dS_de / V - stress_ * dV_de / V;
     }
     trial_valid_ = true;
+}
+
+void Cell::free_rotation_steps(VecX& d_u, const Vec3& d_e) const {
+    std::vector<int> nstick(n_, 0);
+    std::vector<std::vector<int>> sliding(n_);
+    for (std::size_t c = 0; c < pairs_.size(); ++c) {
+        const int i = pairs_[c].i, j = pairs_[c].j;
+        if (status_[c] == Stick || i == j) {  // a grain touching its own image is left alone
+            ++nstick[i];
+            ++nstick[j];
+        } else if (status_[c] == Slip) {
+            sliding[i].push_back(static_cast<int>(c));
+            sliding[j].push_back(static_cast<int>(c));
+        }
+    }
+    auto is_free = [&](int a) { return nstick[a] == 0 && !sliding[a].empty(); };
+    const double kt = law_.kt;
+    const Mat2 dE = strain_matrix(d_e);
+    VecX T = ft_trial_;
+    for (std::size_t c = 0; c < pairs_.size(); ++c) {
+        const int i = pairs_[c].i, j = pairs_[c].j;
+        if (status_[c] != Slip || !(is_free(i) || is_free(j))) continue;
+        const auto g = slide_geometry_.row(c);
+        const Vec2 t(g[0], g[1]), l0(g[3], g[4]);
+        const Vec2 dl = dE * l0 + d_u.segment<2>(3 * j) - d_u.segment<2>(3 * i);
+        T[c] += kt * g[2] * t.dot(dl);
+        if (!is_free(i)) T[c] -= kt * d_u[3 * i + 2];
+        if (!is_free(j)) T[c] -= kt * d_u[3 * j + 2];
+    }
+    std::vector<double> breaks;
+    std::vector<std::pair<int, double>> steps;
+    for (int a = 0; a < n_; ++a) {
+        if (!is_free(a)) continue;
+        const std::vector<int>& cs = sliding[a];
+        auto moment = [&](double x) {
+            double M = 0.0;
+            for (int c : cs) M += std::clamp(T[c] - kt * x, -ft_limit_[c], ft_limit_[c]);
+            return M;
+        };
+        // Walk from x = 0 over the kinks (T_c -+ L_c) / kt towards the sign change of M; M is
+        // linear between kinks.
+        breaks.assign(1, 0.0);
+        for (int c : cs) {
+            breaks.push_back((T[c] - ft_limit_[c]) / kt);
+            breaks.push_back((T[c] + ft_limit_[c]) / kt);
+        }
+        std::sort(breaks.begin(), breaks.end());
+        const double m0 = moment(0.0);
+        const double dir = m0 > 0.0 ? 1.0 : -1.0;
+        double x = 0.0, xa = 0.0, ma = m0;
+        if (m0 != 0.0) {
+            const int nb = static_cast<int>(breaks.size());
+            for (int k = 0; k < nb; ++k) {
+                const double b = dir > 0.0 ? breaks[k] : breaks[nb - 1 - k];
+                if (dir * (b - xa) <= 0.0) continue;
+                const double mb = moment(b);
+                if (dir * mb <= 0.0) {
+                    x = ma == mb ? xa : xa + (b - xa) * ma / (ma - mb);
+                    break;
+                }
+                xa = b;
+                ma = mb;
+                x = b;
+            }
+        }
+        steps.emplace_back(a, x);
+    }
+    for (const auto& [a, x] : steps) d_u[3 * a + 2] = x;
 }
 
 void Cell::compute_closing_bound() {
@@ -307,6 +381,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             }
         }
         d_u = X.col(0) - X.rightCols(3) * d_e;
+        free_rotation_steps(d_u, d_e);
         return Chat;
     };
     // One Newton iteration on the unbalanced forces and the stress errors of `mask`, with

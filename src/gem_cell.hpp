@@ -9,7 +9,9 @@
 // the exact Jacobian and a line search; where Newton stalls (force chains buckling, grains
 // rolling, contacts cycling between stick and slip), pseudo-transient continuation (implicit
 // Euler of overdamped dynamics with a growing pseudo time step, which ends as Newton) carries
-// the cell to the next stable state.
+// the cell to the next stable state. Grains whose loaded contacts all slide have no rotational
+// stiffness; their rotation step in both iterations is the exact root of their moment instead
+// of the linear step (see free_rotation_steps).
 //
 // Sign conventions follow yade_fe2/cell.py: (fn, ft) is the force on grain i by grain j in the
 // (n, t) frame, n from i to the image of j, fn < 0 in compression; stresses tension-positive in
@@ -130,6 +132,14 @@ public:
 private:
     void evaluate(bool jacobian);
     void compute_closing_bound();
+    // Replaces, in the step (d_u, d_e) of an iteration, the rotation of every grain that has
+    // sliding contacts and no sticking one (its rotational stiffness is zero, so the linear step
+    // spins it without bound) by the root of its moment sum_c clamp(T_c - kt x, -L_c, L_c), a
+    // non-increasing piecewise-linear function of its rotation step x = r dtheta, where T_c is
+    // each pair's trial tangential force after the rest of the step (linearized; the rotations
+    // of other such grains count as zero) and L_c its friction limit; of a flat zero, the root
+    // nearest to no rotation.
+    void free_rotation_steps(VecX& d_u, const Vec3& d_e) const;
 
     int n_;
     Mat2 H_;
@@ -150,6 +160,8 @@ private:
     VecX du_;
     Vec3 e_ = Vec3::Zero();
     VecX fn_, ft_;
+    VecX ft_trial_, ft_limit_;  // unclamped tangential trial force and friction limit per pair
+    MatX slide_geometry_;       // per pair: tangent (2), stretch 1 - dl.n / d, branch l0 (2)
     std::vector<int> status_;
     std::vector<char> bonded_;
     VecX force_;          // unbalanced generalised forces (3N)

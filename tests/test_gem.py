@@ -244,3 +244,29 @@ def test_weakly_held_grains_do_not_spin(packed60):
         gem.commit()
         assert equilibrium_residual(gem.cell()) < 1e-8
     assert weak_steps > 0  # the test saw such grains
+
+
+def test_grain_with_every_contact_sliding_takes_newton_steps(lattice):
+    """A grain whose contacts all slide has no rotational stiffness, so Newton's linear step
+    would spin it without bound (the old core's step for such a grain in a 400-grain cell was
+    1e5 radii, and the solve fell back to 8 damped iterations here). Its rotation step is the
+    exact root of its moment: the solve stays with Newton and converges quadratically, and the
+    result is an independent equilibrium with the Coulomb limit held."""
+    r, kn, overlap = 0.2e-3, 5e4, 0.2e-6
+    mat = Material(kn=kn, kt=3.5e4)
+    cell = lattice("hex", 4, 4, r, fn=-kn * overlap, spacing=2 * r - overlap, material=mat)
+    c = cell.contacts
+    mine = (c.i == 5) | (c.j == 5)
+    assert mine.sum() == 6
+    c.ft[mine] = 1.05 * mat.tan_phi * kn * overlap  # every contact of grain 5 beyond its limit
+    gem = GemCell(cell)
+    res = gem.trial(np.zeros(3))
+    assert res.damped_iterations == 0 and res.iterations <= 4
+    assert res.residual < 1e-8
+    gem.commit()
+    out = gem.cell()
+    assert equilibrium_residual(out) < 1e-8
+    assert np.all(np.abs(out.contacts.ft) <= mat.tan_phi * np.abs(out.contacts.fn) * (1 + 1e-12))
+    # grain 5 turned back by about the excess tangential displacement, not by radii
+    turned = abs(out.rotations[5] - cell.rotations[5]) * r
+    assert 0 < turned < 10 * overlap
