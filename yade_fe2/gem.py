@@ -15,7 +15,9 @@ strains together); where it stalls (force chains buckling, grains rolling off, c
 between stick and slip), pseudo-transient continuation restarts from Newton's predicted start:
 iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
 in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
-falling residual (``damped_iterations`` counts them). A step that does not converge is cut in
+falling residual (``damped_iterations`` counts them). In both, a grain whose contacts all slide
+(no rotational stiffness: the linear step would spin it without bound) takes the exact root of
+its moment as its rotation step. A step that does not converge is cut in
 halves (up to ``options.max_cuts`` times); one that still fails raises
 :class:`~yade_fe2.errors.ConvergenceError` carrying the committed cell and the residual: an
 unconverged stress is never returned.
