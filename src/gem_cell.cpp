@@ -551,10 +551,20 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         VecX tmp_u(ndof);
         Vec3 tmp_e;
         tangent_ = newton_step(no_mask, tmp_u, tmp_e);
-        // The fluctuations of those grains are not predicted either.
+        // The fluctuations of those grains are not predicted either, nor the rotations of grains
+        // whose contacts all slide (no rotational stiffness: K^-1 B spins them without bound;
+        // their first iteration finds the rotation, see free_rotation_steps).
         trial_predictor_ = -kinv_b;
-        for (int a = 0; a < n_; ++a)
+        std::vector<int> sticking(n_, 0);
+        for (std::size_t c = 0; c < pairs_.size(); ++c)
+            if (status_[c] == Stick) {
+                ++sticking[pairs_[c].i];
+                ++sticking[pairs_[c].j];
+            }
+        for (int a = 0; a < n_; ++a) {
             if (held[a] < 2) trial_predictor_.middleRows(3 * a, 3).setZero();
+            else if (sticking[a] == 0) trial_predictor_.row(3 * a + 2).setZero();
+        }
         compute_closing_bound();
         rep.converged = true;
         rep.needs_refresh = closing_bound_ >= margin_;
