@@ -270,3 +270,24 @@ def test_grain_with_every_contact_sliding_takes_newton_steps(lattice):
     # grain 5 turned back by about the excess tangential displacement, not by radii
     turned = abs(out.rotations[5] - cell.rotations[5]) * r
     assert 0 < turned < 10 * overlap
+
+
+def test_predictor_does_not_spin_grains_whose_contacts_all_slide(packed60):
+    """Such a grain has no rotational stiffness at the converged state, so K⁻¹B would predict an
+    unbounded rotation for the next step's start (1e7 radii seen in a 400-grain cell; 2 radii
+    per unit strain on this cell before the fix): its predicted rotation is zero instead."""
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    seen = 0
+    for _ in range(12):
+        gem.trial([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
+        f = gem.trial_fields()
+        gem.commit()
+        n, st = len(f["fluctuation"]), f["status"]
+        stick = np.bincount(np.r_[f["i"][st == 1], f["j"][st == 1]], minlength=n)
+        slip = np.bincount(np.r_[f["i"][st == 2], f["j"][st == 2]], minlength=n)
+        free = (stick == 0) & (slip > 0)
+        seen += int(free.sum())
+        P = np.asarray(gem._core.predictor).reshape(n, 3, 3)
+        np.testing.assert_array_equal(P[free, 2, :], 0.0)
+        assert equilibrium_residual(gem.cell()) < 1e-8
+    assert seen > 0  # the test met such grains
