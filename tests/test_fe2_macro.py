@@ -133,6 +133,36 @@ def test_newton_stagnation_is_detected(tmp_path):
     assert info.value.state["step"] == 1
 
 
+class Noisy(HyperbolicElastic):
+    """A law with a tiny stress discontinuity everywhere (σ_xx ± 1e-5 σ3 flipping with ε_xx every
+    1e-7): like cells settling in one of several nearby equilibria, it leaves a noise floor on
+    the macro residual that Newton cannot go below."""
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, 1e20, stress0=isotropic_stress(S3))
+
+    def response(self, strain):
+        stress, tangent = super().response(strain)
+        flip = 1.0 if math.floor(strain[0] / 1e-7) % 2 else -1.0
+        return stress + 1e-5 * S3 * flip * np.array([1.0, 0.0, 0.0]), tangent
+
+
+def test_accept_tol_takes_stalled_iterates_below_it_and_reports_them(tmp_path):
+    kw = dict(factory=Noisy, axial_strain=0.002, steps=2, mesh="1x2", vtk=False, hdf5=False, plots=False,
+              save_cells="none", max_cutbacks=1)
+    with pytest.raises(ConvergenceError, match="Newton stagnates|Newton is diverging|did not converge"):
+        run_biaxial(str(tmp_path / "strict"), **kw)
+    out = run_biaxial(str(tmp_path / "loose"), accept_tol=1e-4, **kw)
+    assert out["loose_steps"] >= 1 and out["cutbacks"] == 0
+    from yade_fe2.curves import read_curve
+
+    c = read_curve(str(tmp_path / "loose" / "curve.csv"))
+    assert len(c["residual"]) == 3
+    assert np.all(c["residual"][1:] <= 1e-4) and np.any(c["residual"][1:] > 1e-6)
+    with pytest.raises(InputError, match="accept_tol"):
+        run_biaxial(str(tmp_path / "bad"), accept_tol=1e-8, **kw)
+
+
 class CellLaw(HyperbolicElastic):
     """A test law carrying a (dummy) cell, for the micro-output hook."""
 

@@ -41,6 +41,9 @@ def add_parser(sub):
     g.add_argument("--tol", type=float, default=1e-6, help="relative force residual tolerance (default 1e-6)")
     g.add_argument("--max-iter", type=int, default=20, help="Newton iterations per step before a cutback (default 20)")
     g.add_argument("--max-cutbacks", type=int, default=6, help="halvings of a failing step (default 6)")
+    g.add_argument("--accept-tol", type=float, default=None,
+                   help="accept a stalled Newton iterate whose residual is at most this (off by default; "
+                        "such steps keep their residual in curve.csv and count as loose_steps)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
@@ -108,6 +111,7 @@ def run(args):
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
             hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,
             max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,
+            accept_tol=args.accept_tol,
         )
     finally:
         close()

@@ -318,7 +318,8 @@ def _cell_points(model, case, save_cells):
 def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0,
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
-                tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, **case_kw):
+                tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
+                **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
     Parameters
@@ -343,6 +344,10 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         Gauss points whose committed cell is saved after every step.
     vtk, hdf5, plots, plot_every
         Output switches; PNGs every ``plot_every`` steps (default steps/10) and at the end.
+    tol, max_iter, max_cutbacks, accept_tol
+        Newton tolerance, iterations and cutbacks (:class:`~yade_fe2.fe2.model.Solver`);
+        ``accept_tol`` (off by default) accepts a stalled iterate whose residual is at most it;
+        such steps keep that residual in ``curve.csv`` and are counted as ``loose_steps``.
 
     Returns
     -------
@@ -381,6 +386,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                              "it, --overwrite to start again, or choose another output folder")
     config = {"case": asdict(case), "law": law_desc, "tol": tol, "max_iter": max_iter,
               "max_cutbacks": max_cutbacks, "model": model.describe()}
+    if accept_tol is not None:
+        config["accept_tol"] = accept_tol
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
 
     def observers(points):
@@ -400,7 +407,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         factory.prepare()
     solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
                          resume=resume, config=config, observers=observers, tol=tol,
-                         max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm)
+                         max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
+                         accept_tol=accept_tol)
     if solver is None:
         return None
     rows = curve.rows
@@ -416,6 +424,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "newton_iterations": int(sum(r["iterations"] for r in rows)),
         "steps": case.steps,
         "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
+        "loose_steps": solver.loose_steps,
         "points": model.n_points,
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),

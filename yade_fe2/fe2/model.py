@@ -283,6 +283,12 @@ class Solver:
     (cycling, e.g. contacts flipping between stick and slip). Increments are
     exact binary fractions of a step, so a resumed run follows the same path bit for bit.
 
+    With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
+    divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
+    ``accept_tol``: for cells that can settle in one of several nearby equilibria, which leave a
+    noise floor on the macro residual. Such (sub-)steps are logged as warnings, keep their final
+    residual in the step records, and are counted in :attr:`loose_steps`.
+
     Parameters
     ----------
     model : Model
@@ -298,6 +304,9 @@ class Solver:
         Maximum number of halvings of a step.
     stagnation : float
         Factor of the stagnation test (see above), in (0, 1].
+    accept_tol : float, optional
+        Largest residual at which a stalled Newton iteration is accepted (see above); None (the
+        default) never accepts one above ``tol``. Must be >= ``tol``.
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -309,7 +318,8 @@ class Solver:
     """
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
-                 observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9):
+                 observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
+                 accept_tol=None):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -323,6 +333,10 @@ class Solver:
         if not (0 < stagnation <= 1):
             raise InputError(f"stagnation must be in (0, 1], got {stagnation!r}")
         self.stagnation = float(stagnation)
+        if accept_tol is not None and not (tol <= accept_tol < 1):
+            raise InputError(f"accept_tol must be in [tol, 1) = [{tol!r}, 1), got {accept_tol!r}")
+        self.accept_tol = None if accept_tol is None else float(accept_tol)
+        self.loose_steps = 0
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -363,12 +377,14 @@ class Solver:
             "wall_time": self._wall(), "initial_residual": self.initial_residual,
             "step_stats": (self._step_iters, list(self._step_res), self._step_sub, self._step_cut),
             "records": [self._summary(r) for r in self.records],
+            "loose_steps": self.loose_steps,
         }
 
     def _restore(self, s):
         self.u, self.pos, self.step, self.level = s["u"], s["pos"], s["step"], s["level"]
         self.stress, self.tangent, self.fint = s["stress"], s["tangent"], s["fint"]
         self.wall_base = s["wall_time"]
+        self.loose_steps = s.get("loose_steps", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -436,20 +452,23 @@ class Solver:
                 raise ConvergenceError("the force residual is not finite", residual=res)
             if res <= self.tol:
                 return u, stress, tangent, fint, fext, iterations, residuals
+            listed = ", ".join(f"{r:.2e}" for r in residuals)
+            stall = None
             if iterations >= self.max_iter:
-                raise ConvergenceError(
-                    f"Newton did not converge in {self.max_iter} iterations (residuals "
-                    + ", ".join(f"{r:.2e}" for r in residuals) + ")", residual=res)
-            if iterations >= 4 and res > residuals[0]:
-                raise ConvergenceError(
-                    "Newton is diverging (residuals " + ", ".join(f"{r:.2e}" for r in residuals) + ")",
-                    residual=res)
-            if len(residuals) >= 3 and res > self.stagnation * residuals[-3]:
+                stall = f"Newton did not converge in {self.max_iter} iterations (residuals {listed})"
+            elif iterations >= 4 and res > residuals[0]:
+                stall = f"Newton is diverging (residuals {listed})"
+            elif len(residuals) >= 3 and res > self.stagnation * residuals[-3]:
                 # no progress over two iterations: typically points flipping between two
                 # contact states (stick/slip) from one iterate to the next; a smaller step helps
-                raise ConvergenceError(
-                    "Newton stagnates (residuals " + ", ".join(f"{r:.2e}" for r in residuals) + ")",
-                    residual=res)
+                stall = f"Newton stagnates (residuals {listed})"
+            if stall is not None:
+                if self.accept_tol is not None and res <= self.accept_tol:
+                    self.loose_steps += 1
+                    log.warning("step %d: %s; accepted at residual %.2e <= accept_tol %.2e",
+                                self.step + 1, stall, res, self.accept_tol)
+                    return u, stress, tangent, fint, fext, iterations, residuals
+                raise ConvergenceError(stall, residual=res)
             u = u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
             iterations += 1
 
