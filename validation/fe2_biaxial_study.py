@@ -42,6 +42,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="default 25 (quick 8)")
     ap.add_argument("--friction", type=float, default=25.0, help="contact friction angle [deg] (default 25; the paper also 15)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--accept-tol", type=float, default=None,
+                    help="accept stalled macro Newton iterates at or below this residual (run_biaxial's "
+                         "accept_tol; off by default); results go to a folder suffixed _accept<tol>")
     args = ap.parse_args(argv)
     q = args.quick
     mesh = args.mesh or ("1x2" if q else "2x4")
@@ -49,6 +52,8 @@ def main(argv=None):
     strain = args.axial_strain or (0.02 if q else 0.05)
     steps = args.steps or (8 if q else 25)
     name = ("fe2_biaxial_quick" if q else f"fe2_biaxial_{mesh}_{grains}g") + f"_phi{args.friction:g}"
+    if args.accept_tol is not None:
+        name += f"_accept{args.accept_tol:g}"
     work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
@@ -67,12 +72,12 @@ def main(argv=None):
         mode = "processes" if args.workers > 1 else "serial"
         curve, failure = C.fe2_biaxial_run(out, GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction),
                                            sigma3=s3, axial_strain=strain, steps=steps, mesh=mesh, mode=mode,
-                                           workers=args.workers, plots=True)
+                                           workers=args.workers, plots=True, accept_tol=args.accept_tol)
         k = int(np.argmax(curve["q"]))
         summary = {"peak_deviator": float(curve["q"][k]), "axial_strain_at_peak": float(-curve["eyy"][k]),
                    "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
                    "newton_iterations": int(np.sum(curve["iterations"])), "wall_time": float(curve["wall_time"][-1]),
-                   "failure": failure}
+                   "loose_steps": int(np.sum(np.asarray(curve["residual"])[1:] > 1e-6)), "failure": failure}
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -115,15 +120,19 @@ def main(argv=None):
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}"]
+            + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
-             f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6, "
+             f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6"
+             + ("" if args.accept_tol is None else f" (a stalled iterate accepted at <= {args.accept_tol:g}: "
+                "the 'loose steps' column)") + ", "
              f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
-                         "steps done", "Newton iterations", "wall [s]"], rows), "",
+                         "steps done", "Newton iterations", "wall [s]"]
+                        + (["loose steps"] if args.accept_tol is not None else []), rows), "",
              *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
                if r["summary"]["failure"]], "",
              "Mohr–Coulomb envelope of the peak states (least squares over the three circles):", "",
