@@ -163,6 +163,19 @@ def test_accept_tol_takes_stalled_iterates_below_it_and_reports_them(tmp_path):
         run_biaxial(str(tmp_path / "bad"), accept_tol=1e-8, **kw)
 
 
+def test_accept_tol_solves_the_best_iterate_again_when_the_last_is_above_it(tmp_path, caplog):
+    """Here (found by scanning) Newton stalls at step 1 with its last iterate above 1e-5 and an
+    earlier one below: that one is solved again and accepted at its new residual."""
+    import logging
+
+    caplog.set_level(logging.INFO, logger="yade_fe2.fe2")
+    out = run_biaxial(str(tmp_path), factory=Noisy, axial_strain=0.002, steps=4, mesh="1x2", vtk=False,
+                      hdf5=False, plots=False, save_cells="none", max_cutbacks=1, accept_tol=1e-5)
+    again = [r.getMessage() for r in caplog.records if "best iterate again" in r.getMessage()]
+    assert again and out["loose_steps"] >= 1 and out["cutbacks"] == 0
+    assert float(again[0].rsplit(" ", 1)[1]) <= 1e-5
+
+
 class CellLaw(HyperbolicElastic):
     """A test law carrying a (dummy) cell, for the micro-output hook."""
 

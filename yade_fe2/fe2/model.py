@@ -285,8 +285,9 @@ class Solver:
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
-    ``accept_tol``: for cells that can settle in one of several nearby equilibria, which leave a
-    noise floor on the macro residual. Such (sub-)steps are logged as warnings, keep their final
+    ``accept_tol``, or else the best iterate of the step, solved again, if its new residual is:
+    for cells that can settle in one of several nearby equilibria, which leave a noise floor on
+    the macro residual. Such (sub-)steps are logged as warnings, keep their final
     residual in the step records, and are counted in :attr:`loose_steps`.
 
     Parameters
@@ -441,12 +442,15 @@ class Solver:
         x0[dofs] = values - self.u[dofs]
         u = self.u + self._linear_solve(m.stiffness(self.tangent), fext - self.fint, x0)
         iterations, residuals = 1, []
+        best = (math.inf, None)  # lowest residual so far and its iterate
         while True:
             deps = m.strain(u - self.u)
             stress, tangent = self.points.trial(deps)
             fint = m.internal_force(stress)
             res = self._residual(fint, fext, self._free)
             residuals.append(res)
+            if res < best[0]:
+                best = (res, u)
             log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
             if not math.isfinite(res):
                 raise ConvergenceError("the force residual is not finite", residual=res)
@@ -463,6 +467,15 @@ class Solver:
                 # contact states (stick/slip) from one iterate to the next; a smaller step helps
                 stall = f"Newton stagnates (residuals {listed})"
             if stall is not None:
+                if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
+                    # the points hold the last iterate: solve them again at the best one
+                    u = best[1]
+                    stress, tangent = self.points.trial(m.strain(u - self.u))
+                    fint = m.internal_force(stress)
+                    res = self._residual(fint, fext, self._free)
+                    residuals.append(res)
+                    iterations += 1
+                    log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, res)
                 if self.accept_tol is not None and res <= self.accept_tol:
                     self.loose_steps += 1
                     log.warning("step %d: %s; accepted at residual %.2e <= accept_tol %.2e",
