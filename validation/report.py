@@ -202,10 +202,12 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).**
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells) gives φ' = 32.3° (paper 32.3°) and
-    c' = −0.03 MPa (paper 0.049). Two of the three peaks are lower bounds: every run stops
-    after 2–3.75 % axial strain, when the macro Newton stagnates. With φ = 15° every peak comes
-    before the run stops, and φ' = 26.6° (paper 27.2°).
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on the solver of this
+    session (exact rotation steps of grains whose contacts all slide): every peak comes before
+    the run stops, φ' = 31.7° (paper 32.3°) and c' = −0.023 MPa (paper 0.049); the runs stop
+    after 3.0–4.0 % axial strain when the macro Newton stagnates (3.0–4.5 % with
+    `--accept-tol 1e-4`). With φ = 15° φ' = 26.6° (paper 27.2°), and the 0.3 MPa run
+    completes the 5 %.
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa to within 2 % in q up to 1 %
     axial strain. Coarser FE² meshes overestimate the DEM peak by 34–64 %. The DEM specimen
     forms an X of bands at 46–56°; no FE² run forms a band.
@@ -223,6 +225,7 @@ EXISTING = (
     ("bench_fe2.py", ("bench_fe2.md",)),
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
+    ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --accept-tol 1e-4", ("fe2_biaxial_4x8_200g_phi25_accept0.0001", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --friction 15", ("fe2_biaxial_4x8_200g_phi15", "table.md")),
     ("fe2_biaxial_study.py --grains 100 --steps 20", ("fe2_biaxial_2x4_100g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
