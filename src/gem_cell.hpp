@@ -56,7 +56,7 @@ enum Status : int { Open = 0, Stick = 1, Slip = 2 };
 struct SolveOptions {
     double tol = 1e-8;          // relative unbalanced force and stress-control tolerance
     int max_iter = 200;         // Newton and pseudo-transient iterations of one solve
-    int newton_iter = 5;        // Newton iterations before pseudo-transient continuation
+    int newton_iter = 3;        // Newton iterations before pseudo-transient continuation
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
     double ptc_tau0 = 1.0;      // initial pseudo time step of the continuation

@@ -50,7 +50,9 @@ class SolverOptions:
     max_iter : int
         Iterations (Newton and pseudo-transient) of one solve before the step is cut.
     newton_iter : int
-        Newton iterations of one solve before pseudo-transient continuation takes over.
+        Newton iterations of one solve before pseudo-transient continuation takes over (3: on the
+        200-grain biaxial to 10 %, seeds 1–3, 5.9, 6.2, 7.0 s against 7.0, 8.6, 8.4 s with 5, and
+        20.1 s against 22.2 s on a serial 2 × 2 FE² run of 400-grain cells; 2 and 4 were slower).
     max_cuts : int
         How many times a failing step may be halved (``2**max_cuts`` substeps at most).
     margin : float
@@ -74,7 +76,7 @@ class SolverOptions:
 
     tol: float = 1e-8
     max_iter: int = 200
-    newton_iter: int = 5
+    newton_iter: int = 3
     max_cuts: int = 8
     margin: float = 0.25
     max_margin: float = 3.0
