@@ -78,6 +78,8 @@ void bind_gem(py::module_& m) {
         .def_readwrite("ptc_reject", &gem::SolveOptions::ptc_reject)
         .def_readwrite("ptc_max_move", &gem::SolveOptions::ptc_max_move)
         .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall)
+        .def_readwrite("relax_steps", &gem::SolveOptions::relax_steps)
+        .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol)
         .def_readwrite("predictor", &gem::SolveOptions::predictor);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
@@ -85,6 +87,7 @@ void bind_gem(py::module_& m) {
         .def_readonly("needs_refresh", &gem::SolveReport::needs_refresh)
         .def_readonly("iterations", &gem::SolveReport::iterations)
         .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
+        .def_readonly("relaxation_steps", &gem::SolveReport::relaxation_steps)
         .def_readonly("residual", &gem::SolveReport::residual)
         .def_readonly("stress_residual", &gem::SolveReport::stress_residual)
         .def_readonly("message", &gem::SolveReport::message)

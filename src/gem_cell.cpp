@@ -82,12 +82,13 @@ void Cell::evaluate(bool jacobian) {
         const Vec2 ui = du_.segment<2>(3 * i), uj = du_.segment<2>(3 * j);
         const double qi = du_[3 * i + 2], qj = du_[3 * j + 2];
         const Vec2 l = F * l0 + uj - ui;
+        const double reach = r_[i] + r_[j];
+        bool bonded = p.bonded;
+        if (!bonded && l.squaredNorm() >= reach * reach) continue;
         const double d = l.norm();
         const Vec2 n = l / d;
         const Vec2 t(-n[1], n[0]);
-        const double delta = r_[i] + r_[j] - d;
-        bool bonded = p.bonded;
-        if (delta <= 0.0 && !bonded) continue;
+        const double delta = reach - d;
 
         const double fn = -kn * delta;
         const double ft0 = p.active ? p.ft : 0.0;
@@ -96,7 +97,7 @@ void Cell::evaluate(bool jacobian) {
         const double ft_trial = ft0 + kt * dut;
         if (bonded) {
             const double c_ = law_.cohesion;
-            const bool tension_break = fn > 0.0 && std::hypot(fn, ft_trial) > c_;
+            const bool tension_break = fn > 0.0 && fn * fn + ft_trial * ft_trial > c_ * c_;
             const bool shear_break = std::abs(ft_trial) > -fn * mu + c_;
             if (tension_break || shear_break) {
                 bonded = false;
@@ -116,7 +117,7 @@ void Cell::evaluate(bool jacobian) {
         status_[c] = slip ? Slip : Stick;
         bonded_[c] = bonded;
         const Vec2 f = fn * n + ft * t;
-        sum_f += std::hypot(fn, ft);
+        sum_f += std::sqrt(fn * fn + ft * ft);
         ++n_loaded;
 
         force_.segment<2>(3 * i) += f;
@@ -489,6 +490,77 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         return true;
     };
 
+    // Explicit damped relaxation of the grains (FIRE, Bitzek et al. 2006, in the semi-implicit
+    // form of Guenole et al. 2020) on the residual of the step, with the stress-driven strains of
+    // `mask` relaxed towards their targets on the affine stiffness. The mass of every degree of
+    // freedom bounds its stiffness row (Gershgorin, from the grain's loaded contacts), so a unit
+    // time step is stable; a step costs one evaluation of the contact forces and no
+    // factorization. It takes the cell to near the next equilibrium (relative unbalanced force
+    // below `goal`), where Newton takes over. It stops early after max_steps, after
+    // `stall_steps` steps that did not halve the residual (a slow rearrangement, which the
+    // continuation crosses in fewer, implicit steps), or when grains move beyond the candidate
+    // margin (rep.needs_refresh).
+    auto relax = [&](const std::array<bool, 3>& mask, int max_steps, double goal) {
+        constexpr double dt_max = 1.0, beta = 0.5;
+        constexpr int stall_steps = 300;
+        const double kn = law_.kn, kt = law_.kt;
+        const double m_u = 2.5 * (1.0 + law_.tan_phi) * kn + 4.5 * kt, m_q = 5.0 * kt;
+        const Vec3 ce = Ce_.diagonal().cwiseAbs();
+        VecX v = VecX::Zero(ndof), mass(ndof), acc(ndof);
+        std::vector<int> loaded(n_);
+        double dt = 0.5 * dt_max, alpha = 0.1;
+        int positive = 0;
+        double best = std::max(rf, rs);
+        int since_best = 0;
+        for (int s = 0; s < max_steps; ++s) {
+            if (rf < goal && rs < goal) return;
+            if (std::max(rf, rs) < 0.5 * best) {
+                best = std::max(rf, rs);
+                since_best = 0;
+            } else if (++since_best > stall_steps) {
+                return;
+            }
+            std::fill(loaded.begin(), loaded.end(), 1);
+            for (std::size_t c = 0; c < pairs_.size(); ++c)
+                if (status_[c] != Open) ++loaded[pairs_[c].i], ++loaded[pairs_[c].j];
+            for (int a = 0; a < n_; ++a) {
+                mass[3 * a] = mass[3 * a + 1] = loaded[a] * m_u;
+                mass[3 * a + 2] = loaded[a] * m_q;
+            }
+            if (force_.dot(v) >= 0.0) {
+                if (++positive > 5) {
+                    dt = std::min(1.1 * dt, dt_max);
+                    alpha *= 0.99;
+                }
+            } else {
+                positive = 0;
+                du_ -= 0.5 * dt * v;
+                v.setZero();
+                dt = std::max(0.5 * dt, 0.02 * dt_max);
+                alpha = 0.1;
+            }
+            acc = force_.cwiseQuotient(mass);
+            v += dt * acc;
+            const double vn = std::sqrt(v.cwiseProduct(mass).dot(v));
+            const double an = std::sqrt(acc.cwiseProduct(mass).dot(acc));
+            if (an > 0.0) v = (1.0 - alpha) * v + (alpha * vn / an) * acc;
+            du_ += dt * v;
+            for (int k = 0; k < 3; ++k)
+                if (mask[k] && ce[k] > 0.0)
+                    e_[k] += std::clamp(beta * (target[k] - stress_[k]) / ce[k], -0.1 * strain_cap,
+                                        0.1 * strain_cap);
+            ++rep.relaxation_steps;
+            evaluate(false);
+            measure();
+            compute_closing_bound();
+            if (closing_bound_ >= margin_) {
+                rep.needs_refresh = true;
+                rep.message = "grains moved beyond the candidate margin";
+                return;
+            }
+        }
+    };
+
     bool ok = false;
     // Monolithic Newton on grains and stress-driven strains together (the fast path).
     const int newton_budget = std::min(opts.max_iter, opts.newton_iter);
@@ -500,9 +572,10 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         if (rep.iterations >= newton_budget || !newton_iteration(stress_mask)) break;
     }
     if (!ok) {
-        // The continuation starts again from Newton's starting point (the predicted fluctuation,
-        // or the committed state): the damped path from there, not Newton's last jump, decides
-        // which equilibrium the cell settles in.
+        // The relaxation and the continuation start again from Newton's starting point (the
+        // predicted fluctuation, or the committed state): the damped path from there, not
+        // Newton's last jump, decides which equilibrium the cell settles in. Newton finishes from
+        // where the relaxation ends; the continuation goes on from there if it fails.
         auto restart = [&](const VecX& u0) {
             du_ = u0;
             e_ = de;
@@ -510,7 +583,21 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             measure();
         };
         restart(du_start);
-        ok = ptc(stress_mask, opts.max_iter);
+        if (opts.relax_steps > 0) {
+            // Relaxation, then Newton from where it ended.
+            relax(stress_mask, opts.relax_steps, opts.relax_tol);
+            evaluate(true);
+            measure();
+            const int budget = std::min(opts.max_iter, rep.iterations + opts.newton_iter);
+            while (!rep.needs_refresh) {
+                if (rf < opts.tol && rs < opts.tol) {
+                    ok = true;
+                    break;
+                }
+                if (rep.iterations >= budget || !newton_iteration(stress_mask)) break;
+            }
+        }
+        if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, opts.max_iter);
         if (!ok && !rep.needs_refresh && du_start.any()) {
             // A predicted start can lie on the far side of an instability: once more from the
             // committed state, with a budget of its own.

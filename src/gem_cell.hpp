@@ -9,7 +9,10 @@
 // the exact Jacobian and a line search; where Newton stalls (force chains buckling, grains
 // rolling, contacts cycling between stick and slip), pseudo-transient continuation (implicit
 // Euler of overdamped dynamics with a growing pseudo time step, which ends as Newton) carries
-// the cell to the next stable state. Grains whose loaded contacts all slide have no rotational
+// the cell to the next stable state. Before the continuation, an explicit damped relaxation
+// (FIRE) from the same start takes the cell near equilibrium at the cost of one force
+// evaluation per step, and Newton finishes from there; the continuation is left for where the
+// relaxation stalls (a slow rearrangement) or Newton still fails. Grains whose loaded contacts all slide have no rotational
 // stiffness; their rotation step in both iterations is the exact root of their moment instead
 // of the linear step (see free_rotation_steps).
 //
@@ -64,6 +67,8 @@ struct SolveOptions {
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
     int ptc_stall = 10;         // steps without a new low residual before tau restarts
+    int relax_steps = 3000;     // explicit relaxation steps where Newton stalls (0: none)
+    double relax_tol = 1e-4;    // relative unbalanced force at which the relaxation hands over
     int predictor = 2;          // Newton's start: 0 affine, 1 warm from the last converged
                                 // solve of the step, 2 also the committed dU/dE (Cell::solve)
 };
@@ -73,6 +78,7 @@ struct SolveReport {
     bool needs_refresh = false;  // grains moved beyond the candidate margin
     int iterations = 0;
     int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
+    int relaxation_steps = 0;    // explicit relaxation steps (not counted as iterations)
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;
     std::string message;

@@ -192,10 +192,11 @@ def test_unconverged_step_raises_with_state(packed60):
 
 def test_post_peak_strain_driven_steps_converge_without_cuts(sheared):
     """Past the peak, strain-driven steps (as FE² drives its cells) in which Newton's method
-    stalls are brought to equilibrium by pseudo-transient continuation, without step cuts (the
-    former dogleg + dynamic relaxation needed cuts on steps 6-8), to the tolerance checked
-    independently from the stored contact forces."""
+    stalls are brought to equilibrium by pseudo-transient continuation (here alone: no explicit
+    relaxation first), without step cuts (the former dogleg + dynamic relaxation needed cuts on
+    steps 6-8), to the tolerance checked independently from the stored contact forces."""
     gem = sheared.copy()
+    gem.options = SolverOptions(relax_steps=0)
     ptc = 0
     for _ in range(8):
         r = gem.step([4e-4, -1e-3, 0.0])
@@ -208,6 +209,30 @@ def test_post_peak_strain_driven_steps_converge_without_cuts(sheared):
         ptc += r.damped_iterations
     assert ptc > 0  # the continuation was needed
     assert gem.stress[1] / gem.stress[0] < 2.8  # the stress ratio is falling: past the peak
+
+
+def test_relaxation_takes_newton_to_the_equilibrium_of_the_continuation(packed60):
+    """Drained biaxial steps in which Newton's first iterations fail: the explicit relaxation
+    (FIRE, no factorization) takes the cell near equilibrium and Newton finishes in a few
+    iterations (measured: 3-5 against 20-29 with the continuation alone), to the same
+    equilibrium as the continuation alone (stresses equal to 6e-10)."""
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    relaxed = 0
+    for _ in range(6):
+        args = ([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
+        with_relax, alone = gem.copy(), gem.copy()
+        with_relax.options = SolverOptions()
+        alone.options = SolverOptions(relax_steps=0)
+        a, b = with_relax.trial(*args), alone.trial(*args)
+        if a.relaxation_steps:
+            relaxed += 1
+            assert a.damped_iterations == 0 < b.damped_iterations
+            assert a.iterations <= 6 < b.iterations
+        np.testing.assert_allclose(a.stress, b.stress, rtol=0, atol=1e-7 * abs(b.stress).max())
+        with_relax.commit()
+        assert equilibrium_residual(with_relax.cell()) < 1e-8
+        gem = with_relax
+    assert relaxed >= 3
 
 
 def test_warm_start_of_repeated_trials(packed60):

@@ -162,6 +162,7 @@ def _row(k, gem, cell, strain0, area0, result, wall):
 
 def _log(result, dt):
     return {"iterations": int(result.iterations), "damped_iterations": int(result.damped_iterations),
+            "relaxation_steps": int(result.relaxation_steps),
             "substeps": int(result.substeps), "refreshes": int(result.refreshes),
             "residual": float(result.residual), "n_contacts": int(result.n_contacts),
             "n_sliding": int(result.n_sliding), "time": float(dt)}
@@ -357,6 +358,7 @@ class _Test:
             "steps": int(self.steps), "steps_done": int(st["k"]), "completed": error is None,
             "wall_time": float(st["wall"]),
             "iterations": int(it.sum()), "damped_iterations": int(damped.sum()),
+            "relaxation_steps": int(sum(l["relaxation_steps"] for l in log)),
             "iterations_per_step": float(it.mean()) if len(it) else 0.0,
             "max_iterations": int(it.max()) if len(it) else 0,
             "damped_steps": int(np.count_nonzero(damped)),

@@ -12,10 +12,12 @@ trial starts from the last converged one, corrected by its ``dU/dE`` (``options.
 and finds the same equilibrium in fewer iterations. Equilibrium is
 found by Newton's method on the exact Jacobian with a line search (grains and stress-driven
 strains together); where it stalls (force chains buckling, grains rolling off, contacts cycling
-between stick and slip), pseudo-transient continuation restarts from Newton's predicted start:
+between stick and slip), an explicit damped relaxation (FIRE, one force evaluation per step,
+``relaxation_steps`` counts them) restarts from Newton's predicted start and hands over to
+Newton near equilibrium; where that fails too, pseudo-transient continuation goes on:
 iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
 in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
-falling residual (``damped_iterations`` counts them). In both, a grain whose contacts all slide
+falling residual (``damped_iterations`` counts them). In Newton and the continuation, a grain whose contacts all slide
 (no rotational stiffness: the linear step would spin it without bound) takes the exact root of
 its moment as its rotation step. A step that does not converge is cut in
 halves (up to ``options.max_cuts`` times); one that still fails raises
@@ -53,6 +55,18 @@ class SolverOptions:
         Newton iterations of one solve before pseudo-transient continuation takes over (3: on the
         200-grain biaxial to 10 %, seeds 1–3, 5.9, 6.2, 7.0 s against 7.0, 8.6, 8.4 s with 5, and
         20.1 s against 22.2 s on a serial 2 × 2 FE² run of 400-grain cells; 2 and 4 were slower).
+    relax_steps : int
+        Explicit relaxation steps where Newton's first iterations fail: FIRE damped dynamics
+        (one force evaluation per step, no factorization) from Newton's start to
+        ``relax_tol``, then Newton again, before the continuation; 0 turns it off. It stops
+        early after 300 steps that do not halve the residual (a slow rearrangement, which the
+        continuation crosses in fewer steps). On a serial 2 × 2 FE² run of 400-grain cells,
+        6 steps: 11.3 s against 20.5 s without it (16.3 against 47.0 ms per cell solve, the
+        same deviator to 1e-5); 200-grain biaxial to 10 %, seeds 1–3: 4.6, 4.2, 3.6 s against
+        5.3, 6.4, 5.6 s.
+    relax_tol : float
+        Relative unbalanced force (and stress error) at which the relaxation hands over to
+        Newton.
     max_cuts : int
         How many times a failing step may be halved (``2**max_cuts`` substeps at most).
     margin : float
@@ -77,6 +91,8 @@ class SolverOptions:
     tol: float = 1e-8
     max_iter: int = 200
     newton_iter: int = 3
+    relax_steps: int = 3000
+    relax_tol: float = 1e-4
     max_cuts: int = 8
     margin: float = 0.25
     max_margin: float = 3.0
@@ -90,6 +106,9 @@ class SolverOptions:
             raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
+        if self.relax_steps < 0 or not (0 < self.relax_tol < 1):
+            raise InputError(f"relax_steps must be >= 0 and relax_tol in (0, 1), got "
+                             f"{self.relax_steps!r} and {self.relax_tol!r}")
         if self.predictor not in (0, 1, 2):
             raise InputError(f"predictor must be 0, 1 or 2, got {self.predictor!r}")
         if not self.max_margin >= self.margin:
@@ -99,6 +118,7 @@ class SolverOptions:
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
         o.newton_iter, o.predictor = self.newton_iter, int(self.predictor)
+        o.relax_steps, o.relax_tol = self.relax_steps, self.relax_tol
         return o
 
 
@@ -117,6 +137,8 @@ class StepResult:
     iterations, damped_iterations : int
         Equilibrium iterations (one sparse factorization each) in all substeps, and how many of
         them were pseudo-transient continuation (where Newton's method stalled).
+    relaxation_steps : int
+        Explicit relaxation steps (one force evaluation each, no factorization) in all substeps.
     residual : float
         Final relative unbalanced force.
     substeps, refreshes : int
@@ -130,6 +152,7 @@ class StepResult:
     strain_increment: np.ndarray
     iterations: int = 0
     damped_iterations: int = 0
+    relaxation_steps: int = 0
     residual: float = 0.0
     substeps: int = 1
     refreshes: int = 0
@@ -272,6 +295,7 @@ class GemCell:
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
             result.damped_iterations += rep.damped_iterations
+            result.relaxation_steps += rep.relaxation_steps
             result.residual = rep.residual
             bound = core.closing_bound
             if not rep.needs_refresh or bound > max_margin:
