@@ -6,7 +6,8 @@ iteration against one sparse factorization as the cell grows.
 
 1. One 200-grain cell (pack seed 1), drained biaxial by GEM to 10 % axial strain in 100 steps at
    tol 1e-8 (:func:`yade_fe2.elementtests.biaxial`): wall time, Newton iterations per step,
-   pseudo-transient (PTC) iterations, time per solve (the C++ ``solve`` calls, timed from Python),
+   pseudo-transient (PTC) iterations, explicit relaxation steps, time per solve (the C++ ``solve``
+   calls, timed from Python) and a least-squares split of it into iterations and relaxation steps,
    time in YADE candidate refreshes (:func:`yade_fe2.collider.candidate_pairs`, wrapped).
 2. YADE DEM (:func:`yade_fe2.dem.biaxial`) on the same cell to the same strain at a halving
    sequence of inertial numbers; the rate at which halving changes the stress ratio by < 1 % up
@@ -89,6 +90,7 @@ def gem_run(cell, axial_strain, steps, tol):
         last[0] = snap
         per_step.append({"step": row["step"], "axial": -row["eyy"], "ratio": row["stress_ratio"],
                          "iterations": int(row["iterations"]), "damped": int(row["damped_iterations"]),
+                         "relax": int(row["relaxation_steps"]),
                          "substeps": int(row["substeps"]), "time": row["step_time"], "solve_time": d[0],
                          "solves": int(d[1]), "refresh_time": d[2], "refreshes": int(d[3])})
         if row["step"] and (row["step"] % 5 == 0 or row["step_time"] > 2):
@@ -201,8 +203,16 @@ def main(argv=None):
     solves = sum(s["solves"] for s in log)
     refresh_t = sum(s["refresh_time"] for s in log)
     refreshes = sum(s["refreshes"] for s in log)
-    clean = [s for s in log if s["damped"] == 0 and s["iterations"]]
+    relax = np.array([s["relax"] for s in log])
+    clean = [s for s in log if s["damped"] == 0 and s["relax"] == 0 and s["iterations"]]
     per_newton = (sum(s["solve_time"] for s in clean) / sum(s["iterations"] for s in clean)) if clean else math.nan
+    # cost of one iteration and of one relaxation step: least squares of the steps' solve times
+    fit_rows = [s for s in log if s["solves"]]
+    if relax.any() and len(fit_rows) >= 3:
+        A = np.array([[s["iterations"], s["relax"], s["solves"]] for s in fit_rows], float)
+        cost = np.linalg.lstsq(A, np.array([s["solve_time"] for s in fit_rows]), rcond=None)[0]
+    else:
+        cost = np.full(3, math.nan)
     k_peak = C.first_peak(gem_res["curve"])
     pre = [s for s in log if s["step"] <= k_peak]
     post = [s for s in log if s["step"] > k_peak]
@@ -232,9 +242,14 @@ def main(argv=None):
         ("pseudo-transient (PTC) iterations: total / steps with any", f"{damped.sum()} / {np.count_nonzero(damped)} of {len(log)}"),
         ("  per step: up to the peak / after", f"{np.mean([s['damped'] for s in pre]):.0f} / "
                                                 f"{np.mean([s['damped'] for s in post]) if post else float('nan'):.0f}"),
+        ("explicit relaxation steps: total / steps with any", f"{relax.sum()} / {np.count_nonzero(relax)} of {len(log)}"),
+        ("  per step: up to the peak / after", f"{np.mean([s['relax'] for s in pre]):.0f} / "
+                                                f"{np.mean([s['relax'] for s in post]) if post else float('nan'):.0f}"),
         ("substeps (halvings) total", f"{sum(s['substeps'] for s in log)} for {len(log)} steps"),
         ("core solve calls / time in them", f"{solves} / {solve_t:.2f} s ({1e3 * solve_t / max(solves, 1):.2f} ms per solve)"),
-        ("time per Newton iteration (steps without PTC)", f"{1e3 * per_newton:.3f} ms"),
+        ("time per Newton iteration (steps without PTC or relaxation)", f"{1e3 * per_newton:.3f} ms"),
+        ("fitted cost: per iteration / per relaxation step / per solve call",
+         f"{1e3 * cost[0]:.3f} ms / {1e6 * cost[1]:.1f} µs / {1e3 * cost[2]:.2f} ms"),
         ("YADE candidate refreshes (in steps) / time", f"{refreshes} / {refresh_t:.3f} s "
                                                        f"({1e3 * refresh_t / max(refreshes, 1):.1f} ms each)"),
         ("  initial refresh + consolidation (row 0)", f"{prep['refresh_time']:.3f} s refresh, {prep['time']:.3f} s total"),

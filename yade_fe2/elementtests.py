@@ -298,8 +298,8 @@ class _Test:
             _atomic_csv(st["rows"], self.files["csv"])
         writer = curves.CurveWriter(self.files["csv"], append=True) if self.files else None
         if self.progress and not resumed:
-            self.progress(dict(st["rows"][0], total_steps=self.steps, damped_iterations=0, substeps=0,
-                               refreshes=0, step_time=st["wall"]))
+            self.progress(dict(st["rows"][0], total_steps=self.steps, damped_iterations=0, relaxation_steps=0,
+                               substeps=0, refreshes=0, step_time=st["wall"]))
         error = None
         try:
             while st["k"] < self.steps:
@@ -335,7 +335,8 @@ class _Test:
                     writer.write(row)
                 if self.progress:
                     self.progress(dict(row, total_steps=self.steps, damped_iterations=log["damped_iterations"],
-                                       substeps=log["substeps"], refreshes=log["refreshes"], step_time=dt))
+                                       relaxation_steps=log["relaxation_steps"], substeps=log["substeps"],
+                                       refreshes=log["refreshes"], step_time=dt))
         finally:
             if writer:
                 writer.close()
@@ -489,8 +490,8 @@ def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None
     out : str, optional
         Output folder: ``gem_biaxial.csv``, ``.png``, ``.json`` and the checkpoint ``.ckpt``.
     progress : callable, optional
-        Called with each row dict (plus ``total_steps``, ``damped_iterations``, ``substeps``,
-        ``refreshes``, ``step_time``).
+        Called with each row dict (plus ``total_steps``, ``damped_iterations``,
+        ``relaxation_steps``, ``substeps``, ``refreshes``, ``step_time``).
     resume : bool
         Continue from the checkpoint in ``out`` (a fresh start if there is none).
     initial_steps, fit_strain :
