@@ -359,7 +359,8 @@ class _Test:
             "steps": int(self.steps), "steps_done": int(st["k"]), "completed": error is None,
             "wall_time": float(st["wall"]),
             "iterations": int(it.sum()), "damped_iterations": int(damped.sum()),
-            "relaxation_steps": int(sum(l["relaxation_steps"] for l in log)),
+            # logs of runs begun before the relaxation existed have no count: none were taken
+            "relaxation_steps": int(sum(l.get("relaxation_steps", 0) for l in log)),
             "iterations_per_step": float(it.mean()) if len(it) else 0.0,
             "max_iterations": int(it.max()) if len(it) else 0,
             "damped_steps": int(np.count_nonzero(damped)),
