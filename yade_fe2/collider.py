@@ -4,7 +4,9 @@ The GEM core evaluates exact gaps of candidate pairs at every iteration; candida
 YADE's :yref:`InsertionSortCollider` in a periodic cell, run once per refresh in a scene of its
 own (``O.addScene``), so that a user's scene in a ``yade`` session is left untouched. A pair
 whose surface gap is below ``margin`` is guaranteed to be a candidate: each bound is enlarged by
-``margin/2`` (YADE's ``verletDist``).
+``margin/2`` (YADE's ``verletDist``). YADE's collider refuses a body larger than half the cell
+(a small cell, strongly distorted, or a wide margin); such a cell's candidates are found by a
+direct search over the image shifts instead (:func:`direct_pairs`), which returns the same set.
 """
 import numpy as np
 
@@ -54,6 +56,9 @@ def candidate_pairs(hsize, centres, radii, margin):
         Image shift of j: branch vector ``centres[j] + hsize @ shift - centres[i]``.
         Sorted, canonical (see :func:`canonical`), without duplicates.
     """
+    rmax = float(np.max(radii))
+    if 2.0 * rmax + margin >= 0.5 * float(np.min(np.linalg.norm(np.asarray(hsize, float), axis=0))):
+        return direct_pairs(hsize, centres, radii, margin)  # YADE would refuse the cell
     yade = import_yade()
     from yade import wrapper
     from yade.minieigenHP import Matrix3, Vector3
@@ -64,7 +69,6 @@ def candidate_pairs(hsize, centres, radii, margin):
     try:
         O.resetThisScene()
         O.periodic = True
-        rmax = float(np.max(radii))
         lz = 8.0 * rmax + 4.0 * margin
         h = np.asarray(hsize, float)
         O.cell.hSize = Matrix3(h[0, 0], h[0, 1], 0, h[1, 0], h[1, 1], 0, 0, 0, lz)
@@ -81,7 +85,12 @@ def candidate_pairs(hsize, centres, radii, margin):
             wrapper.NewtonIntegrator(),
         ]
         O.dt = 1e-300
-        O.step()
+        try:
+            O.step()
+        except RuntimeError as exc:
+            if "larger than half of the cell size" not in str(exc):
+                raise
+            return direct_pairs(hsize, centres, radii, margin)
         rows = [(it.id1, it.id2, it.cellDist[0], it.cellDist[1]) for it in O.interactions.all(False)
                 if it.cellDist[2] == 0]
         O.resetThisScene()
@@ -90,6 +99,34 @@ def candidate_pairs(hsize, centres, radii, margin):
     if not rows:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
     a = np.array(rows, np.int64)
+    i, j, shift = canonical(a[:, 0], a[:, 1], a[:, 2:4])
+    keys = np.unique(np.column_stack([i, j, shift]), axis=0)
+    return keys[:, 0], keys[:, 1], keys[:, 2:4]
+
+
+def direct_pairs(hsize, centres, radii, margin):
+    """Candidate pairs as :func:`candidate_pairs`, by a direct search over every pair and every
+    image shift that can bring two disks within ``margin`` (O(N²) per shift: for the cells
+    YADE's collider refuses, which are small)."""
+    h = np.asarray(hsize, float)
+    x = np.asarray(centres, float)
+    r = np.asarray(radii, float)
+    hinv = np.linalg.inv(h)
+    frac = x @ hinv.T
+    # |x_j + H s - x_i| < reach needs |s_k| <= spread of the fractional coordinates + reach |row_k of H^-1|
+    reach = 2.0 * float(r.max()) + margin
+    nmax = np.ceil(np.ptp(frac, axis=0) + reach * np.linalg.norm(hinv, axis=1)).astype(int)
+    ii, jj = np.triu_indices(len(r))
+    found = []
+    for sx in range(-nmax[0], nmax[0] + 1):
+        for sy in range(-nmax[1], nmax[1] + 1):
+            keep = (ii < jj) if sx == 0 and sy == 0 else np.ones(len(ii), bool)
+            d = x[jj] + h @ np.array([sx, sy], float) - x[ii]
+            close = keep & (np.hypot(d[:, 0], d[:, 1]) - r[ii] - r[jj] < margin)
+            found.append(np.column_stack([ii[close], jj[close], np.full(close.sum(), sx), np.full(close.sum(), sy)]))
+    a = np.concatenate(found).astype(np.int64)
+    if len(a) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
     i, j, shift = canonical(a[:, 0], a[:, 1], a[:, 2:4])
     keys = np.unique(np.column_stack([i, j, shift]), axis=0)
     return keys[:, 0], keys[:, 1], keys[:, 2:4]
