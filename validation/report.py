@@ -174,23 +174,23 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The studies ran on the solver of ae681b3 (KLU factorization, continuation from
-  the predicted start, damped stress-driven strains), built privately under validation/work/.
-  No test failed or reached the 120 s cap. The previous report (b087f91) had four of the five
-  1600-grain tests stopped at the cap before γmax = 2 %; before it, 690d660 stopped about half
-  of the tests with ConvergenceError. The particle-count study took 422 s for its 30 tests.
+- **Solver.** The studies ran on the solver of 2365ba8 (KLU factorization, exact rotation
+  steps of grains whose contacts all slide, explicit FIRE relaxation before the continuation),
+  built privately under validation/work/. No test failed or reached the 120 s cap. The
+  particle-count study took 102 s for its 30 tests (422 s on ae681b3, the previous report).
+  Against that report the cell-level figures moved by at most 0.3 points of CoV (the
+  equilibria the solver finds after slip events differ slightly).
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
     - E: CoV 5.6 % at N = 50 falling to 1.2 %; error 4.4 % at N = 50 (paper ≈ 15 %).
     - ν: CoV 2–10 % (paper ≈ 10–15 %).
-  - The stress ratio at γmax = 2 % scatters more than in the paper: CoV 9.3, 3.5, 9.7, 4.0, 4.9
+  - The stress ratio at γmax = 2 % scatters more than in the paper: CoV 9.0, 3.6, 9.5, 4.1, 4.8
     and 3.0 % for N = 50 … 1600 (paper ≤ 5 % for N ≥ 200); errors against the N = 1600 mean 2–8 %
     (paper ≤ 1 %). It sits on the knee of the curve (γmax = 2 % is at 1.2–1.3 % axial strain,
     0.1–0.2 % before the peak), where one cell's slip event changes it by several %: N = 200,
-    seed 4 gives 2.99 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
-  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.09 % (N = 200, seed 1;
-    measured on b087f91).
+    seed 4 gives 2.98 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
+  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.08 % (N = 200, seed 1).
 - **Springs.** The log-log slope of E against √(kn² + kt²) is 0.83–0.90, not 1. Checked cause:
   the cell is repacked at 0.2 MPa for each spring pair, and softer springs pack denser
   (kn × 0.25: e = 0.137, Z = 4.61; kn × 1: e = 0.183, Z = 4.25; kn × 4: e = 0.184, Z = 4.03), so
@@ -201,18 +201,23 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).**
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on the solver of this
-    session (exact rotation steps of grains whose contacts all slide): every peak comes before
-    the run stops, φ' = 31.7° (paper 32.3°) and c' = −0.023 MPa (paper 0.049); the runs stop
-    after 3.0–4.0 % axial strain when the macro Newton stagnates (3.0–4.5 % with
-    `--accept-tol 1e-4`). With φ = 15° φ' = 26.6° (paper 27.2°), and the 0.3 MPa run
-    completes the 5 %.
-  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa to within 2 % in q up to 1 %
-    axial strain. Coarser FE² meshes overestimate the DEM peak by 34–64 %. The DEM specimen
-    forms an X of bands at 46–56°; no FE² run forms a band.
+- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this solver
+  except the `--accept-tol 1e-4` study (previous solver).
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
+    stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the runs stop after
+    2.75–3.25 % axial strain when the macro Newton stagnates: one Gauss point's cell has a
+    slip cascade in one iterate and not in the next (checked at 0.3 MPa: 1.3 kPa off its
+    linear prediction, the residual floor 2.5e-4 at any step size). With `--accept-tol 1e-3`
+    the 0.3 MPa run completes the 5 % (10 sub-steps accepted at 4e-5–9e-4); the 0.2 MPa run
+    then stops at a cell without equilibrium. With φ = 15° φ' = 26.6° (paper 27.2°), and the
+    0.3 MPa run completes the 5 %. The 4 × 8 studies take 7 and 8 min (11 and 27 before the
+    explicit relaxation).
+  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain (see
+    specimen_dem/table.md). Coarser FE² meshes overestimate the DEM peak. The DEM specimen
+    forms an X of bands; no FE² run forms a band.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells, ours
-    is faster and its cells are in equilibrium (see peer_study.md and bench_fe2.md).
+    is 9.1× (bench_fe2.py) and 9.9× (peer_study.py) faster, with its cells in equilibrium to
+    7e-9 against the peer's 0.14.
 
 """
 
@@ -226,6 +231,7 @@ EXISTING = (
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --accept-tol 1e-4", ("fe2_biaxial_4x8_200g_phi25_accept0.0001", "table.md")),
+    ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --accept-tol 1e-3 --workers 1", ("fe2_biaxial_4x8_200g_phi25_accept0.001", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --friction 15", ("fe2_biaxial_4x8_200g_phi15", "table.md")),
     ("fe2_biaxial_study.py --grains 100 --steps 20", ("fe2_biaxial_2x4_100g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
