@@ -12,8 +12,8 @@
 // the cell to the next stable state. Before the continuation, an explicit damped relaxation
 // (FIRE) from the same start takes the cell near equilibrium at the cost of one force
 // evaluation per step, and Newton finishes from there; the continuation is left for where the
-// relaxation stalls (a slow rearrangement) or Newton still fails. Grains whose loaded contacts all slide have no rotational
-// stiffness; their rotation step in both iterations is the exact root of their moment instead
+// relaxation stalls (a slow rearrangement) or Newton still fails. Grains whose loaded contacts
+// all slide have no rotational stiffness; their rotation step in both iterations is the exact root of their moment instead
 // of the linear step (see free_rotation_steps).
 //
 // Sign conventions follow yade_fe2/cell.py: (fn, ft) is the force on grain i by grain j in the
@@ -59,7 +59,7 @@ enum Status : int { Open = 0, Stick = 1, Slip = 2 };
 struct SolveOptions {
     double tol = 1e-8;          // relative unbalanced force and stress-control tolerance
     int max_iter = 200;         // Newton and pseudo-transient iterations of one solve
-    int newton_iter = 3;        // Newton iterations before pseudo-transient continuation
+    int newton_iter = 3;        // Newton iterations before the relaxation and the continuation
     double regularization = 1e-10;  // diagonal added to K, relative to kn (rattlers, translation)
     double max_strain_iter = 1e-3;  // largest change of a stress-driven strain in one iteration
     double ptc_tau0 = 1.0;      // initial pseudo time step of the continuation

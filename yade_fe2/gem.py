@@ -17,9 +17,9 @@ between stick and slip), an explicit damped relaxation (FIRE, one force evaluati
 Newton near equilibrium; where that fails too, pseudo-transient continuation goes on:
 iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
 in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
-falling residual (``damped_iterations`` counts them). In Newton and the continuation, a grain whose contacts all slide
-(no rotational stiffness: the linear step would spin it without bound) takes the exact root of
-its moment as its rotation step. A step that does not converge is cut in
+falling residual (``damped_iterations`` counts them). In Newton and the continuation, a grain
+whose contacts all slide (no rotational stiffness: the linear step would spin it without bound)
+takes the exact root of its moment as its rotation step. A step that does not converge is cut in
 halves (up to ``options.max_cuts`` times); one that still fails raises
 :class:`~yade_fe2.errors.ConvergenceError` carrying the committed cell and the residual: an
 unconverged stress is never returned.
@@ -52,9 +52,11 @@ class SolverOptions:
     max_iter : int
         Iterations (Newton and pseudo-transient) of one solve before the step is cut.
     newton_iter : int
-        Newton iterations of one solve before pseudo-transient continuation takes over (3: on the
-        200-grain biaxial to 10 %, seeds 1–3, 5.9, 6.2, 7.0 s against 7.0, 8.6, 8.4 s with 5, and
-        20.1 s against 22.2 s on a serial 2 × 2 FE² run of 400-grain cells; 2 and 4 were slower).
+        Newton iterations of one solve before the relaxation and the continuation take over (3,
+        chosen before the relaxation existed: on the 200-grain biaxial to 10 %, seeds 1–3, 5.9,
+        6.2, 7.0 s against 7.0, 8.6, 8.4 s with 5, and 20.1 s against 22.2 s on a serial 2 × 2
+        FE² run of 400-grain cells; 2 and 4 were slower. With the relaxation, 1 and 2 are within
+        the noise of 3 on that FE² run).
     relax_steps : int
         Explicit relaxation steps where Newton's first iterations fail: FIRE damped dynamics
         (one force evaluation per step, no factorization) from Newton's start to
