@@ -202,7 +202,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this solver
-  except the `--accept-tol 1e-4` study (previous solver).
+  (build key 18abc7e6ce for the `--accept-tol 1e-4` study: the same compiled core, gem.py's
+  docstrings changed).
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
     stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the runs stop after
     2.75–3.25 % axial strain when the macro Newton stagnates: one Gauss point's cell has a
