@@ -490,6 +490,13 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         return true;
     };
 
+    // Counts, into `n`, the contacts of every grain whose status passes `keep`.
+    auto per_grain = [&](auto keep, std::vector<int>& n) {
+        n.assign(n_, 0);
+        for (std::size_t c = 0; c < pairs_.size(); ++c)
+            if (keep(status_[c])) ++n[pairs_[c].i], ++n[pairs_[c].j];
+    };
+    auto loaded = [](int status) { return status != Open; };
     // Explicit damped relaxation of the grains (FIRE, Bitzek et al. 2006, in the semi-implicit
     // form of Guenole et al. 2020) on the residual of the step, with the stress-driven strains of
     // `mask` relaxed towards their targets on the affine stiffness. The mass of every degree of
@@ -507,7 +514,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         const double m_u = 2.5 * (1.0 + law_.tan_phi) * kn + 4.5 * kt, m_q = 5.0 * kt;
         const Vec3 ce = Ce_.diagonal().cwiseAbs();
         VecX v = VecX::Zero(ndof), mass(ndof), acc(ndof);
-        std::vector<int> loaded(n_);
+        std::vector<int> contacts;
         double dt = 0.5 * dt_max, alpha = 0.1;
         int positive = 0;
         double best = std::max(rf, rs);
@@ -520,12 +527,10 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             } else if (++since_best > stall_steps) {
                 return;
             }
-            std::fill(loaded.begin(), loaded.end(), 1);
-            for (std::size_t c = 0; c < pairs_.size(); ++c)
-                if (status_[c] != Open) ++loaded[pairs_[c].i], ++loaded[pairs_[c].j];
+            per_grain(loaded, contacts);
             for (int a = 0; a < n_; ++a) {
-                mass[3 * a] = mass[3 * a + 1] = loaded[a] * m_u;
-                mass[3 * a + 2] = loaded[a] * m_q;
+                mass[3 * a] = mass[3 * a + 1] = (contacts[a] + 1) * m_u;
+                mass[3 * a + 2] = (contacts[a] + 1) * m_q;
             }
             if (force_.dot(v) >= 0.0) {
                 if (++positive > 5) {
@@ -561,16 +566,17 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         }
     };
 
-    bool ok = false;
-    // Monolithic Newton on grains and stress-driven strains together (the fast path).
-    const int newton_budget = std::min(opts.max_iter, opts.newton_iter);
-    while (true) {
-        if (rf < opts.tol && rs < opts.tol) {
-            ok = true;
-            break;
+    // Monolithic Newton on grains and stress-driven strains together: true at equilibrium, false
+    // once `limit` iterations are spent in all or no step length reduces the residual.
+    auto newton = [&](int limit) {
+        while (true) {
+            if (rf < opts.tol && rs < opts.tol) return true;
+            if (rep.iterations >= limit || !newton_iteration(stress_mask)) return false;
         }
-        if (rep.iterations >= newton_budget || !newton_iteration(stress_mask)) break;
-    }
+    };
+
+    // The fast path.
+    bool ok = newton(std::min(opts.max_iter, opts.newton_iter));
     if (!ok) {
         // The relaxation and the continuation start again from Newton's starting point (the
         // predicted fluctuation, or the committed state): the damped path from there, not
@@ -588,14 +594,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             relax(stress_mask, opts.relax_steps, opts.relax_tol);
             evaluate(true);
             measure();
-            const int budget = std::min(opts.max_iter, rep.iterations + opts.newton_iter);
-            while (!rep.needs_refresh) {
-                if (rf < opts.tol && rs < opts.tol) {
-                    ok = true;
-                    break;
-                }
-                if (rep.iterations >= budget || !newton_iteration(stress_mask)) break;
-            }
+            if (!rep.needs_refresh) ok = newton(std::min(opts.max_iter, rep.iterations + opts.newton_iter));
         }
         if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, opts.max_iter);
         if (!ok && !rep.needs_refresh && du_start.any()) {
@@ -611,12 +610,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         // rotation is undetermined (only the regularization fixes it, so iterations can spin
         // them arbitrarily): their rotation increment is reset to zero unless that unbalances
         // the cell.
-        std::vector<int> held(n_, 0);
-        for (std::size_t c = 0; c < pairs_.size(); ++c)
-            if (status_[c] != Open) {
-                ++held[pairs_[c].i];
-                ++held[pairs_[c].j];
-            }
+        std::vector<int> held, sticking;
+        per_grain(loaded, held);
         const VecX du_converged = du_;
         bool pinned = false;
         for (int a = 0; a < n_; ++a)
@@ -642,12 +637,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         // whose contacts all slide (no rotational stiffness: K^-1 B spins them without bound;
         // their first iteration finds the rotation, see free_rotation_steps).
         trial_predictor_ = -kinv_b;
-        std::vector<int> sticking(n_, 0);
-        for (std::size_t c = 0; c < pairs_.size(); ++c)
-            if (status_[c] == Stick) {
-                ++sticking[pairs_[c].i];
-                ++sticking[pairs_[c].j];
-            }
+        per_grain([](int status) { return status == Stick; }, sticking);
         for (int a = 0; a < n_; ++a) {
             if (held[a] < 2) trial_predictor_.middleRows(3 * a, 3).setZero();
             else if (sticking[a] == 0) trial_predictor_.row(3 * a + 2).setZero();

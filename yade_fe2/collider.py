@@ -96,9 +96,14 @@ def candidate_pairs(hsize, centres, radii, margin):
         O.resetThisScene()
     finally:
         O.switchToScene(user_scene)
-    if not rows:
+    return _unique_pairs(rows)
+
+
+def _unique_pairs(rows):
+    """``(i, j, shift)`` of raw rows ``(i, j, sx, sy)``: canonical, sorted, without duplicates."""
+    a = np.asarray(rows, np.int64).reshape(-1, 4)
+    if len(a) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
-    a = np.array(rows, np.int64)
     i, j, shift = canonical(a[:, 0], a[:, 1], a[:, 2:4])
     keys = np.unique(np.column_stack([i, j, shift]), axis=0)
     return keys[:, 0], keys[:, 1], keys[:, 2:4]
@@ -124,9 +129,4 @@ def direct_pairs(hsize, centres, radii, margin):
             d = x[jj] + h @ np.array([sx, sy], float) - x[ii]
             close = keep & (np.hypot(d[:, 0], d[:, 1]) - r[ii] - r[jj] < margin)
             found.append(np.column_stack([ii[close], jj[close], np.full(close.sum(), sx), np.full(close.sum(), sy)]))
-    a = np.concatenate(found).astype(np.int64)
-    if len(a) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
-    i, j, shift = canonical(a[:, 0], a[:, 1], a[:, 2:4])
-    keys = np.unique(np.column_stack([i, j, shift]), axis=0)
-    return keys[:, 0], keys[:, 1], keys[:, 2:4]
+    return _unique_pairs(np.concatenate(found))

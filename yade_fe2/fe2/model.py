@@ -443,11 +443,14 @@ class Solver:
         u = self.u + self._linear_solve(m.stiffness(self.tangent), fext - self.fint, x0)
         iterations, residuals = 1, []
         best = (math.inf, None)  # lowest residual so far and its iterate
-        while True:
-            deps = m.strain(u - self.u)
-            stress, tangent = self.points.trial(deps)
+
+        def evaluate(u):
+            stress, tangent = self.points.trial(m.strain(u - self.u))
             fint = m.internal_force(stress)
-            res = self._residual(fint, fext, self._free)
+            return stress, tangent, fint, self._residual(fint, fext, self._free)
+
+        while True:
+            stress, tangent, fint, res = evaluate(u)
             residuals.append(res)
             if res < best[0]:
                 best = (res, u)
@@ -470,9 +473,7 @@ class Solver:
                 if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
                     # the points hold the last iterate: solve them again at the best one
                     u = best[1]
-                    stress, tangent = self.points.trial(m.strain(u - self.u))
-                    fint = m.internal_force(stress)
-                    res = self._residual(fint, fext, self._free)
+                    stress, tangent, fint, res = evaluate(u)
                     residuals.append(res)
                     iterations += 1
                     log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, res)
