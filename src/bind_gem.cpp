@@ -80,6 +80,7 @@ void bind_gem(py::module_& m) {
         .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall)
         .def_readwrite("relax_steps", &gem::SolveOptions::relax_steps)
         .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol)
+        .def_readwrite("path_steps", &gem::SolveOptions::path_steps)
         .def_readwrite("predictor", &gem::SolveOptions::predictor);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
@@ -88,6 +89,7 @@ void bind_gem(py::module_& m) {
         .def_readonly("iterations", &gem::SolveReport::iterations)
         .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
         .def_readonly("relaxation_steps", &gem::SolveReport::relaxation_steps)
+        .def_readonly("dissipative_steps", &gem::SolveReport::dissipative_steps)
         .def_readonly("residual", &gem::SolveReport::residual)
         .def_readonly("stress_residual", &gem::SolveReport::stress_residual)
         .def_readonly("message", &gem::SolveReport::message)

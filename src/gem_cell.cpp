@@ -83,7 +83,7 @@ void Cell::evaluate(bool jacobian) {
         const double qi = du_[3 * i + 2], qj = du_[3 * j + 2];
         const Vec2 l = F * l0 + uj - ui;
         const double reach = r_[i] + r_[j];
-        bool bonded = p.bonded;
+        bool bonded = path_ref_ ? ref_bonded_[c] : p.bonded;
         if (!bonded && l.squaredNorm() >= reach * reach) continue;
         const double d = l.norm();
         const Vec2 n = l / d;
@@ -91,9 +91,17 @@ void Cell::evaluate(bool jacobian) {
         const double delta = reach - d;
 
         const double fn = -kn * delta;
-        const double ft0 = p.active ? p.ft : 0.0;
-        const Vec2 dl = l - l0;
-        const double dut = dl.dot(t) - qi - qj;
+        double ft0, dut;
+        Vec2 dl;
+        if (path_ref_) {
+            ft0 = ref_loaded_[c] ? ref_ft_[c] : 0.0;
+            dl = l - ref_l_.row(c).transpose();
+            dut = dl.dot(t) - (qi - ref_q_[i]) - (qj - ref_q_[j]);
+        } else {
+            ft0 = p.active ? p.ft : 0.0;
+            dl = l - l0;
+            dut = dl.dot(t) - qi - qj;
+        }
         const double ft_trial = ft0 + kt * dut;
         if (bonded) {
             const double c_ = law_.cohesion;
@@ -184,6 +192,24 @@ void Cell::evaluate(bool jacobian) {
         Ce_ = dS_de / V - stress_ * dV_de / V;
     }
     trial_valid_ = true;
+}
+
+void Cell::set_path_reference() {
+    const Mat2 F = Mat2::Identity() + strain_matrix(e_);
+    const std::size_t m = pairs_.size();
+    ref_l_.resize(m, 2);
+    for (std::size_t c = 0; c < m; ++c) {
+        const Pair& p = pairs_[c];
+        const Vec2 l0 = x_.row(p.j).transpose() - x_.row(p.i).transpose() + H_ * Vec2(p.sx, p.sy);
+        ref_l_.row(c) = (F * l0 + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i)).transpose();
+    }
+    ref_q_.resize(n_);
+    for (int a = 0; a < n_; ++a) ref_q_[a] = du_[3 * a + 2];
+    ref_ft_ = ft_;
+    ref_loaded_.resize(m);
+    for (std::size_t c = 0; c < m; ++c) ref_loaded_[c] = status_[c] != Open;
+    ref_bonded_ = bonded_;
+    path_ref_ = true;
 }
 
 void Cell::free_rotation_steps(VecX& d_u, const Vec3& d_e) const {
@@ -281,6 +307,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     else
         du_.setZero(ndof);
     e_ = de;
+    path_ref_ = false;
     const VecX du_start = du_;
     evaluate(true);
     const std::array<bool, 3> no_mask = {false, false, false};
@@ -506,10 +533,13 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // below `goal`), where Newton takes over. It stops early after max_steps, after
     // `stall_steps` steps that did not halve the residual (a slow rearrangement, which the
     // continuation crosses in fewer, implicit steps), or when grains move beyond the candidate
-    // margin (rep.needs_refresh).
-    auto relax = [&](const std::array<bool, 3>& mask, int max_steps, double goal) {
+    // margin (rep.needs_refresh). With `path`, the relaxation is dissipative: every step's
+    // tangential return mapping starts from the state before that step (set_path_reference), as
+    // in DEM, instead of from the committed state, so sliding does work against friction along
+    // the path and the cell settles (no stall stop then).
+    auto relax = [&](const std::array<bool, 3>& mask, int max_steps, double goal, bool path) {
         constexpr double dt_max = 1.0, beta = 0.5;
-        constexpr int stall_steps = 300;
+        const int stall_steps = path ? max_steps : 300;
         const double kn = law_.kn, kt = law_.kt;
         const double m_u = 2.5 * (1.0 + law_.tan_phi) * kn + 4.5 * kt, m_q = 5.0 * kt;
         const Vec3 ce = Ce_.diagonal().cwiseAbs();
@@ -527,6 +557,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             } else if (++since_best > stall_steps) {
                 return;
             }
+            if (path) set_path_reference();
             per_grain(loaded, contacts);
             for (int a = 0; a < n_; ++a) {
                 mass[3 * a] = mass[3 * a + 1] = (contacts[a] + 1) * m_u;
@@ -585,13 +616,14 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         auto restart = [&](const VecX& u0) {
             du_ = u0;
             e_ = de;
+            path_ref_ = false;
             evaluate(true);
             measure();
         };
         restart(du_start);
         if (opts.relax_steps > 0) {
             // Relaxation, then Newton from where it ended.
-            relax(stress_mask, opts.relax_steps, opts.relax_tol);
+            relax(stress_mask, opts.relax_steps, opts.relax_tol, false);
             evaluate(true);
             measure();
             if (!rep.needs_refresh) ok = newton(std::min(opts.max_iter, rep.iterations + opts.newton_iter));
@@ -602,6 +634,20 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             // committed state, with a budget of its own.
             restart(VecX::Zero(ndof));
             ok = ptc(stress_mask, rep.iterations + opts.max_iter);
+        }
+        if (!ok && !rep.needs_refresh && opts.path_steps > 0) {
+            // No equilibrium that a single return mapping from the committed state reaches (a
+            // collapse: the forces of that mapping do no dissipative work along a path, and the
+            // relaxation and the continuation wander). The dissipative relaxation from Newton's
+            // start settles, like DEM, and Newton and the continuation finish from there.
+            const int before = rep.relaxation_steps;
+            restart(du_start);
+            relax(stress_mask, opts.path_steps, opts.relax_tol, true);
+            rep.dissipative_steps = rep.relaxation_steps - before;
+            evaluate(true);
+            measure();
+            if (!rep.needs_refresh) ok = newton(rep.iterations + opts.newton_iter);
+            if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, rep.iterations + opts.max_iter);
         }
     }
 
@@ -682,6 +728,7 @@ void Cell::commit() {
     }
     du_.setZero();
     e_.setZero();
+    path_ref_ = false;
     predictor_ = trial_predictor_;
     trial_valid_ = false;
 }

@@ -12,7 +12,10 @@
 // the cell to the next stable state. Before the continuation, an explicit damped relaxation
 // (FIRE) from the same start takes the cell near equilibrium at the cost of one force
 // evaluation per step, and Newton finishes from there; the continuation is left for where the
-// relaxation stalls (a slow rearrangement) or Newton still fails. Grains whose loaded contacts
+// relaxation stalls (a slow rearrangement) or Newton still fails. Where the continuation fails
+// too (a collapse, whose next stable state no single return mapping from the committed state
+// reaches), a dissipative relaxation, whose friction works along its path as in DEM, settles the
+// cell and Newton finishes. Grains whose loaded contacts
 // all slide have no rotational stiffness; their rotation step in both iterations is the exact root of their moment instead
 // of the linear step (see free_rotation_steps).
 //
@@ -69,6 +72,8 @@ struct SolveOptions {
     int ptc_stall = 10;         // steps without a new low residual before tau restarts
     int relax_steps = 3000;     // explicit relaxation steps where Newton stalls (0: none)
     double relax_tol = 1e-4;    // relative unbalanced force at which the relaxation hands over
+    int path_steps = 20000;     // dissipative relaxation steps where the continuation fails
+                                // too (0: none; see Cell::solve)
     int predictor = 2;          // Newton's start: 0 affine, 1 warm from the last converged
                                 // solve of the step, 2 also the committed dU/dE (Cell::solve)
 };
@@ -79,6 +84,7 @@ struct SolveReport {
     int iterations = 0;
     int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
     int relaxation_steps = 0;    // explicit relaxation steps (not counted as iterations)
+    int dissipative_steps = 0;   // of which dissipative ones (a collapse: see Cell::solve)
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;
     std::string message;
@@ -137,6 +143,8 @@ public:
 
 private:
     void evaluate(bool jacobian);
+    // Makes the trial state the reference of the tangential return mapping (see path_ref_).
+    void set_path_reference();
     void compute_closing_bound();
     // Replaces, in the step (d_u, d_e) of an iteration, the rotation of every grain that has
     // sliding contacts and no sticking one (its rotational stiffness is zero, so the linear step
@@ -178,6 +186,13 @@ private:
     MatX Cs_;             // dSigma/du (3 x 3N)
     Mat3 Ce_ = Mat3::Zero();  // dSigma/de
     Mat3 tangent_ = Mat3::Zero();
+    // Reference of the tangential return mapping of the trial state: the committed state, or,
+    // once a dissipative relaxation has moved it (path_ref_), the last state on its path: per
+    // pair the branch vector, tangential force, loaded and bonded flags there, per grain r dtheta.
+    bool path_ref_ = false;
+    MatX ref_l_;
+    VecX ref_ft_, ref_q_;
+    std::vector<char> ref_loaded_, ref_bonded_;
     MatX predictor_;        // committed dU/dE
     MatX trial_predictor_;  // dU/dE of the last converged solve
     bool trial_valid_ = false;

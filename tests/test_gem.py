@@ -1,12 +1,14 @@
 """GEM cell solver: closed-form lattice moduli, finite-difference tangents, contact limits,
 equilibrium checked independently, mixed control, restart and errors."""
 import math
+import os
 import pickle
 
 import numpy as np
 import pytest
 
 from yade_fe2 import ConvergenceError, InputError, Material
+from yade_fe2.cell import Cell
 from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual
 from yade_fe2.gem_law import GemLaw
 
@@ -184,7 +186,7 @@ def test_bad_options_and_inputs_are_refused(lattice):
 
 
 def test_unconverged_step_raises_with_state(packed60):
-    gem = GemCell(packed60, SolverOptions(max_iter=1, max_cuts=0, tol=1e-12))
+    gem = GemCell(packed60, SolverOptions(max_iter=1, max_cuts=0, tol=1e-12, path_steps=0))
     with pytest.raises(ConvergenceError) as info:
         gem.step([0, -2e-2, 0], (True, False, True), [-2e5, 0, 0])
     assert info.value.state.n_grains == 60 and info.value.residual > 1e-12
@@ -316,3 +318,33 @@ def test_predictor_does_not_spin_grains_whose_contacts_all_slide(packed60):
         np.testing.assert_array_equal(P[free, 2, :], 0.0)
         assert equilibrium_residual(gem.cell()) < 1e-8
     assert seen > 0  # the test met such grains
+
+
+COLLAPSE = os.path.join(os.path.dirname(__file__), "data", "collapse200.npz")
+# Strain increment at which the 200-grain cell of Gauss point 21 of the 4 x 8 FE² biaxial test
+# (φ = 25°, σ3 = 0.2 MPa, step 14, sub-step 1/64) had no equilibrium within the continuation.
+COLLAPSE_DE = [0.0001420913218202192, -7.182876232015727e-05, 2.5673536791504424e-05]
+
+
+def test_collapse_settles_by_the_dissipative_relaxation():
+    """A cell whose force chains collapse under a small strain increment (σyy drops by 4 %):
+    Newton, the relaxation and the continuation find no equilibrium (residual 5e-2 after 200
+    iterations); the dissipative relaxation (friction working step by step, as in DEM) settles
+    it without a step cut (measured: 0.15 s against 5.8 s and 11026 iterations for 5 substeps
+    of the continuation), in the equilibrium checked independently, within the friction limits,
+    and within 0.1 % in σyy of where the substepped continuation lands."""
+    cell = Cell.load(COLLAPSE)
+    with pytest.raises(ConvergenceError):
+        GemCell(cell, SolverOptions(path_steps=0, max_cuts=0)).trial(COLLAPSE_DE)
+    gem = GemCell(cell, SolverOptions(max_cuts=0))
+    r = gem.trial(COLLAPSE_DE)
+    assert r.dissipative_steps > 0 and r.substeps == 1 and r.residual < 1e-8
+    gem.commit()
+    settled = gem.cell()
+    assert equilibrium_residual(settled) < 1e-8
+    c = settled.contacts
+    assert np.all(np.abs(c.ft) <= settled.material.tan_phi * np.abs(c.fn) * (1 + 1e-12))
+    substepped = GemCell(cell, SolverOptions(path_steps=0)).trial(COLLAPSE_DE)
+    assert substepped.substeps > 1 and substepped.dissipative_steps == 0
+    assert abs(r.stress[1] / substepped.stress[1] - 1) < 1e-3
+    assert r.stress[1] > 1.03 * GemCell(cell).stress[1]  # the collapse: |σyy| fell by over 3 %

@@ -163,6 +163,7 @@ def _row(k, gem, cell, strain0, area0, result, wall):
 def _log(result, dt):
     return {"iterations": int(result.iterations), "damped_iterations": int(result.damped_iterations),
             "relaxation_steps": int(result.relaxation_steps),
+            "dissipative_steps": int(result.dissipative_steps),
             "substeps": int(result.substeps), "refreshes": int(result.refreshes),
             "residual": float(result.residual), "n_contacts": int(result.n_contacts),
             "n_sliding": int(result.n_sliding), "time": float(dt)}
@@ -299,6 +300,7 @@ class _Test:
         writer = curves.CurveWriter(self.files["csv"], append=True) if self.files else None
         if self.progress and not resumed:
             self.progress(dict(st["rows"][0], total_steps=self.steps, damped_iterations=0, relaxation_steps=0,
+                               dissipative_steps=0,
                                substeps=0, refreshes=0, step_time=st["wall"]))
         error = None
         try:
@@ -335,7 +337,8 @@ class _Test:
                     writer.write(row)
                 if self.progress:
                     self.progress(dict(row, total_steps=self.steps, damped_iterations=log["damped_iterations"],
-                                       relaxation_steps=log["relaxation_steps"], substeps=log["substeps"],
+                                       relaxation_steps=log["relaxation_steps"],
+                                       dissipative_steps=log["dissipative_steps"], substeps=log["substeps"],
                                        refreshes=log["refreshes"], step_time=dt))
         finally:
             if writer:
@@ -361,6 +364,9 @@ class _Test:
             "iterations": int(it.sum()), "damped_iterations": int(damped.sum()),
             # logs of runs begun before the relaxation existed have no count: none were taken
             "relaxation_steps": int(sum(l.get("relaxation_steps", 0) for l in log)),
+            # steps that settled a collapse by the dissipative relaxation, and its steps
+            "collapse_steps": int(sum(1 for l in log if l.get("dissipative_steps", 0))),
+            "dissipative_steps": int(sum(l.get("dissipative_steps", 0) for l in log)),
             "iterations_per_step": float(it.mean()) if len(it) else 0.0,
             "max_iterations": int(it.max()) if len(it) else 0,
             "damped_steps": int(np.count_nonzero(damped)),
@@ -492,7 +498,7 @@ def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None
         Output folder: ``gem_biaxial.csv``, ``.png``, ``.json`` and the checkpoint ``.ckpt``.
     progress : callable, optional
         Called with each row dict (plus ``total_steps``, ``damped_iterations``,
-        ``relaxation_steps``, ``substeps``, ``refreshes``, ``step_time``).
+        ``relaxation_steps``, ``dissipative_steps``, ``substeps``, ``refreshes``, ``step_time``).
     resume : bool
         Continue from the checkpoint in ``out`` (a fresh start if there is none).
     initial_steps, fit_strain :

@@ -17,7 +17,11 @@ between stick and slip), an explicit damped relaxation (FIRE, one force evaluati
 Newton near equilibrium; where that fails too, pseudo-transient continuation goes on:
 iterations ``(K + M/τ) d = F`` that begin as implicit Euler of overdamped dynamics (which settle
 in a *stable* state) and turn into Newton's method as the pseudo time step τ grows with the
-falling residual (``damped_iterations`` counts them). In Newton and the continuation, a grain
+falling residual (``damped_iterations`` counts them). Where the continuation fails too (a
+collapse: the single return mapping of every contact from the committed state does no
+dissipative work along a path, so no damped path settles under it), a *dissipative* relaxation
+from the same start, whose friction works step by step as in DEM, settles the cell in its next
+stable state and Newton finishes (``dissipative_steps`` counts its steps). In Newton and the continuation, a grain
 whose contacts all slide (no rotational stiffness: the linear step would spin it without bound)
 takes the exact root of its moment as its rotation step. A step that does not converge is cut in
 halves (up to ``options.max_cuts`` times); one that still fails raises
@@ -69,6 +73,13 @@ class SolverOptions:
     relax_tol : float
         Relative unbalanced force (and stress error) at which the relaxation hands over to
         Newton.
+    path_steps : int
+        Steps of the dissipative relaxation where the continuation fails (0 turns it off; no
+        stall stop). Its equilibria depend on the relaxation's path, so it is kept for where no
+        other path converges: used first, it made the 200-grain biaxial (seeds 1–3) 30 %
+        faster but moved its pre-peak curve 0.5–0.9 % off YADE DEM at I = 2.5e-5 (0.2 % with
+        the return mapping from the committed state), and FE² Newton stagnated at 1e-6 on the
+        path-to-path scatter of the cells.
     max_cuts : int
         How many times a failing step may be halved (``2**max_cuts`` substeps at most).
     margin : float
@@ -95,6 +106,7 @@ class SolverOptions:
     newton_iter: int = 3
     relax_steps: int = 3000
     relax_tol: float = 1e-4
+    path_steps: int = 20000
     max_cuts: int = 8
     margin: float = 0.25
     max_margin: float = 3.0
@@ -108,9 +120,9 @@ class SolverOptions:
             raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
-        if self.relax_steps < 0 or not (0 < self.relax_tol < 1):
-            raise InputError(f"relax_steps must be >= 0 and relax_tol in (0, 1), got "
-                             f"{self.relax_steps!r} and {self.relax_tol!r}")
+        if self.relax_steps < 0 or self.path_steps < 0 or not (0 < self.relax_tol < 1):
+            raise InputError(f"relax_steps and path_steps must be >= 0 and relax_tol in (0, 1), got "
+                             f"{self.relax_steps!r}, {self.path_steps!r} and {self.relax_tol!r}")
         if self.predictor not in (0, 1, 2):
             raise InputError(f"predictor must be 0, 1 or 2, got {self.predictor!r}")
         if not self.max_margin >= self.margin:
@@ -120,7 +132,7 @@ class SolverOptions:
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
         o.newton_iter, o.predictor = self.newton_iter, int(self.predictor)
-        o.relax_steps, o.relax_tol = self.relax_steps, self.relax_tol
+        o.relax_steps, o.relax_tol, o.path_steps = self.relax_steps, self.relax_tol, self.path_steps
         return o
 
 
@@ -139,8 +151,9 @@ class StepResult:
     iterations, damped_iterations : int
         Equilibrium iterations (one sparse factorization each) in all substeps, and how many of
         them were pseudo-transient continuation (where Newton's method stalled).
-    relaxation_steps : int
-        Explicit relaxation steps (one force evaluation each, no factorization) in all substeps.
+    relaxation_steps, dissipative_steps : int
+        Explicit relaxation steps (one force evaluation each, no factorization) in all substeps,
+        and how many of them were dissipative (a collapse, where the continuation failed).
     residual : float
         Final relative unbalanced force.
     substeps, refreshes : int
@@ -155,6 +168,7 @@ class StepResult:
     iterations: int = 0
     damped_iterations: int = 0
     relaxation_steps: int = 0
+    dissipative_steps: int = 0
     residual: float = 0.0
     substeps: int = 1
     refreshes: int = 0
@@ -298,6 +312,7 @@ class GemCell:
             result.iterations += rep.iterations
             result.damped_iterations += rep.damped_iterations
             result.relaxation_steps += rep.relaxation_steps
+            result.dissipative_steps += rep.dissipative_steps
             result.residual = rep.residual
             bound = core.closing_bound
             if not rep.needs_refresh or bound > max_margin:

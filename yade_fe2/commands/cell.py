@@ -102,6 +102,7 @@ def _progress(args, label):
         print(f"[{label}] step {row['step']}/{row['total_steps']}  exx {row['exx']:+.3e} eyy {row['eyy']:+.3e} "
               f"gxy {row['gxy']:+.3e}  σ1/σ3 {row['stress_ratio']:.4f}  p {row['p']:.5g} Pa  "
               f"it {int(row['iterations'])} damped {row['damped_iterations']} relax {row['relaxation_steps']} "
+              f"(dissipative {row['dissipative_steps']}) "
               f"sub {row['substeps']}  "
               f"{row['step_time']:.3f} s", file=sys.stderr, flush=True)
 
@@ -124,7 +125,8 @@ def run_biaxial(args):
     if not args.json:
         print(f"GEM biaxial of {s['n_grains']} grains to {args.axial_strain:g} axial strain in {s['steps']} steps: "
               f"{s['wall_time']:.1f} s, {s['iterations']} iterations ({s['damped_iterations']} pseudo-transient), "
-              f"{s['relaxation_steps']} relaxation steps")
+              f"{s['relaxation_steps']} relaxation steps ({s['collapse_steps']} steps settled a collapse "
+              f"by {s['dissipative_steps']} dissipative ones)")
         print(f"  E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.3f} (initial tangent: {s['young_tangent'] / 1e6:.4g} MPa, "
               f"{s['poisson_tangent']:.3f}), peak σ1/σ3 = {s['peak_stress_ratio']:.3f} (φ = {s['peak_friction_deg']:.1f}°) "
               f"at {100 * s['peak_axial_strain']:.2f} %  -> {res['files']['csv']}")
@@ -169,7 +171,8 @@ def run_shear(args):
     if not args.json:
         print(f"GEM simple shear of {s['n_grains']} grains to γ = {args.gamma:g} in {s['steps']} steps: "
               f"{s['wall_time']:.1f} s, {s['iterations']} iterations ({s['damped_iterations']} pseudo-transient), "
-              f"{s['relaxation_steps']} relaxation steps")
+              f"{s['relaxation_steps']} relaxation steps ({s['collapse_steps']} steps settled a collapse "
+              f"by {s['dissipative_steps']} dissipative ones)")
         print(f"  G = {s['shear_modulus'] / 1e6:.4g} MPa, peak |τ|/σn = {s['peak_shear_ratio']:.3f} "
               f"({s['peak_shear_friction_deg']:.1f}°), peak σ1/σ3 = {s['peak_stress_ratio']:.3f}  -> {res['files']['csv']}")
     return _report(s, res["files"])
