@@ -133,6 +133,74 @@ def test_newton_stagnation_is_detected(tmp_path):
     assert info.value.state["step"] == 1
 
 
+class Lock(Jump):
+    """A jump of σ_xx by 2e-4 σ3 (a slip cascade) at ε_xx = ``threshold``, with memory: once
+    passed, the jump stays."""
+
+    threshold = math.inf
+
+    def __init__(self, point):
+        super().__init__(point)
+        self.locked = False
+
+    def trial(self, dstrain):
+        self._locked = self.locked or self.strain[0] + dstrain[0] > self.threshold
+        return super().trial(dstrain)
+
+    def response(self, strain):
+        stress, tangent = HyperbolicElastic.response(self, strain)
+        return stress + (2e-4 * S3 if self._locked else 0.0) * np.array([1.0, 0.0, 0.0]), tangent
+
+    def commit(self):
+        super().commit()
+        self.locked = self._locked
+
+
+def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
+    """The jump of Lock just below the lateral strain of step 1's equilibrium without it, and
+    above the one with it: Newton alternates between iterates with and without the jump, so the
+    step fails, however cut; with the points following the iterates from the stall on, the jump
+    stays and Newton converges to 1e-6 in every step, at lateral equilibrium with σ3 (σ_xx = -σ3
+    at every point: smooth platens, uniform state)."""
+    from yade_fe2.curves import read_curve
+
+    kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
+              plots=False, save_cells="none")
+    run_biaxial(str(tmp_path / "smooth"), factory=Lock, **kw)
+    Lock.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
+    try:
+        with pytest.raises(ConvergenceError, match="Newton stagnates|Newton is diverging"):
+            run_biaxial(str(tmp_path / "restart"), factory=Lock, follow_tol=None, **kw)
+        out = run_biaxial(str(tmp_path / "follow"), factory=Lock, **kw)
+    finally:
+        Lock.threshold = math.inf
+    assert out["followed_steps"] >= 1 and out["cutbacks"] == 0
+    c = read_curve(str(tmp_path / "follow" / "curve.csv"))
+    assert np.all(c["residual"][1:] <= 1e-6)
+    np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
+
+
+def test_point_sets_roll_back_to_their_snapshot():
+    """snapshot() keeps the committed laws; rollback() returns to them after further commits."""
+    from yade_fe2.fe2.points import ProcessPoints
+
+    for points in (SerialPoints(HyperbolicFactory(S3), 4), ProcessPoints(HyperbolicFactory(S3), 4, workers=2)):
+        with points:
+            d = np.tile([1e-3, -2e-3, 5e-4], (4, 1))
+            points.trial(d)
+            points.commit()
+            kept = points.stress.copy()
+            points.snapshot()
+            points.trial(d)
+            points.commit()
+            assert not np.allclose(points.stress, kept)
+            points.rollback()
+            np.testing.assert_array_equal(points.stress, kept)
+            again, _ = points.trial(d)
+            points.commit()
+            np.testing.assert_array_equal(again, points.stress)
+
+
 class Noisy(HyperbolicElastic):
     """A law with a tiny stress discontinuity everywhere (σ_xx ± 1e-5 σ3 flipping with ε_xx every
     1e-7): like cells settling in one of several nearby equilibria, it leaves a noise floor on

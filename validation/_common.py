@@ -293,6 +293,14 @@ def fe2_biaxial_run(out, factory, **kw):
     return read_curve(os.path.join(out, "curve.csv")), failure
 
 
+def fe2_followed_steps(out):
+    """(Sub-)steps of the FE² run in ``out`` (to its last checkpoint) that converged with the cells
+    following the Newton iterates (:class:`yade_fe2.fe2.model.Solver`)."""
+    from yade_fe2.fe2.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"].get("followed_steps", 0))
+
+
 def plot_fe2_curves(curves, path):
     """Deviator and volumetric strain against axial strain of FE² curves ``{label: curve}``."""
     import matplotlib

@@ -77,7 +77,8 @@ def main(argv=None):
         summary = {"peak_deviator": float(curve["q"][k]), "axial_strain_at_peak": float(-curve["eyy"][k]),
                    "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
                    "newton_iterations": int(np.sum(curve["iterations"])), "wall_time": float(curve["wall_time"][-1]),
-                   "loose_steps": int(np.sum(np.asarray(curve["residual"])[1:] > 1e-6)), "failure": failure}
+                   "loose_steps": int(np.sum(np.asarray(curve["residual"])[1:] > 1e-6)),
+                   "followed_steps": C.fe2_followed_steps(out), "failure": failure}
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -119,19 +120,21 @@ def main(argv=None):
     num = lambda v, f: "n/a" if v is None else f.format(v)  # noqa: E731
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
-             f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}"]
+             f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}",
+             r["summary"]["followed_steps"]]
             + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
-             f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6"
+             f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6 "
+             "(where Newton stalls below 1e-3, the cells follow its iterates: the 'followed steps' column)"
              + ("" if args.accept_tol is None else f" (a stalled iterate accepted at <= {args.accept_tol:g}: "
                 "the 'loose steps' column)") + ", "
              f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
-                         "steps done", "Newton iterations", "wall [s]"]
+                         "steps done", "Newton iterations", "wall [s]", "followed steps"]
                         + (["loose steps"] if args.accept_tol is not None else []), rows), "",
              *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
                if r["summary"]["failure"]], "",

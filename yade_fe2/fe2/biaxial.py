@@ -319,6 +319,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
+                follow_tol=1e-3,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -344,8 +345,10 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         Gauss points whose committed cell is saved after every step.
     vtk, hdf5, plots, plot_every
         Output switches; PNGs every ``plot_every`` steps (default steps/10) and at the end.
-    tol, max_iter, max_cutbacks, accept_tol
+    tol, max_iter, max_cutbacks, accept_tol, follow_tol
         Newton tolerance, iterations and cutbacks (:class:`~yade_fe2.fe2.model.Solver`);
+        where Newton stalls at a residual of at most ``follow_tol`` (None: never), the cells
+        follow the iterates to convergence (steps counted as ``followed_steps``);
         ``accept_tol`` (off by default) accepts a stalled iterate whose residual is at most it;
         such steps keep that residual in ``curve.csv`` and are counted as ``loose_steps``.
 
@@ -385,7 +388,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
             raise InputError(f"{out!r} already holds a run (checkpoint.pkl); pass --resume to continue "
                              "it, --overwrite to start again, or choose another output folder")
     config = {"case": asdict(case), "law": law_desc, "tol": tol, "max_iter": max_iter,
-              "max_cutbacks": max_cutbacks, "model": model.describe()}
+              "max_cutbacks": max_cutbacks, "follow_tol": follow_tol, "model": model.describe()}
     if accept_tol is not None:
         config["accept_tol"] = accept_tol
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
@@ -408,7 +411,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
                          resume=resume, config=config, observers=observers, tol=tol,
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
-                         accept_tol=accept_tol)
+                         accept_tol=accept_tol, follow_tol=follow_tol)
     if solver is None:
         return None
     rows = curve.rows
@@ -425,6 +428,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "steps": case.steps,
         "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
         "loose_steps": solver.loose_steps,
+        "followed_steps": solver.followed_steps,
         "points": model.n_points,
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),

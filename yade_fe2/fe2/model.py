@@ -283,6 +283,18 @@ class Solver:
     (cycling, e.g. contacts flipping between stick and slip). Increments are
     exact binary fractions of a step, so a resumed run follows the same path bit for bit.
 
+    Past the peak, a cell's stress can jump with its strain increment (a slip cascade that one
+    iterate's increment sets off and the next one's does not), so that Newton alternates between
+    iterates and stalls on a residual floor however small the step. Where Newton stalls and its
+    best iterate's residual is at most ``follow_tol``, the points are committed at that iterate
+    and then *follow* the iterates: each later iterate is solved from the one before and
+    committed, so a cascade once set off stays in the cells' history (as it would under a
+    continuous load path), and Newton converges to ``tol`` with every cell in equilibrium. The
+    cells' history then includes the few last Newton corrections of the step as part of its
+    load path. Their laws are kept (``points.snapshot``) when the following begins, and
+    restored if it fails within ``max_iter`` iterations (then the step is cut back as usual).
+    Such (sub-)steps are counted in :attr:`followed_steps`.
+
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
     ``accept_tol``, or else the best iterate of the step, solved again, if its new residual is:
@@ -308,6 +320,9 @@ class Solver:
     accept_tol : float, optional
         Largest residual at which a stalled Newton iteration is accepted (see above); None (the
         default) never accepts one above ``tol``. Must be >= ``tol``.
+    follow_tol : float, optional
+        Largest residual of a stalled step's best iterate from which the points follow the
+        iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -320,7 +335,7 @@ class Solver:
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
-                 accept_tol=None):
+                 accept_tol=None, follow_tol=1e-3):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -338,6 +353,10 @@ class Solver:
             raise InputError(f"accept_tol must be in [tol, 1) = [{tol!r}, 1), got {accept_tol!r}")
         self.accept_tol = None if accept_tol is None else float(accept_tol)
         self.loose_steps = 0
+        if follow_tol is not None and not (tol <= follow_tol < 1):
+            raise InputError(f"follow_tol must be in [tol, 1) = [{tol!r}, 1) or None, got {follow_tol!r}")
+        self.follow_tol = None if follow_tol is None else float(follow_tol)
+        self.followed_steps = 0
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -379,6 +398,7 @@ class Solver:
             "step_stats": (self._step_iters, list(self._step_res), self._step_sub, self._step_cut),
             "records": [self._summary(r) for r in self.records],
             "loose_steps": self.loose_steps,
+            "followed_steps": self.followed_steps,
         }
 
     def _restore(self, s):
@@ -386,6 +406,7 @@ class Solver:
         self.stress, self.tangent, self.fint = s["stress"], s["tangent"], s["fint"]
         self.wall_base = s["wall_time"]
         self.loose_steps = s.get("loose_steps", 0)
+        self.followed_steps = s.get("followed_steps", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -442,26 +463,42 @@ class Solver:
         x0[dofs] = values - self.u[dofs]
         u = self.u + self._linear_solve(m.stiffness(self.tangent), fext - self.fint, x0)
         iterations, residuals = 1, []
-        best = (math.inf, None)  # lowest residual so far and its iterate
+        best = (math.inf, None)  # lowest residual of the iterates from the committed state
+        base = self.u            # the displacement at which the points are committed
+        following = None         # index in `residuals` where the points began to follow
 
         def evaluate(u):
-            stress, tangent = self.points.trial(m.strain(u - self.u))
+            stress, tangent = self.points.trial(m.strain(u - base))
             fint = m.internal_force(stress)
             return stress, tangent, fint, self._residual(fint, fext, self._free)
 
+        def newton_update(tangent, fint):
+            return u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
+
         while True:
-            stress, tangent, fint, res = evaluate(u)
+            try:
+                stress, tangent, fint, res = evaluate(u)
+            except ConvergenceError:
+                if following is not None:
+                    self.points.rollback()
+                raise
             residuals.append(res)
-            if res < best[0]:
+            if following is None and res < best[0]:
                 best = (res, u)
             log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
             if not math.isfinite(res):
+                if following is not None:
+                    self.points.rollback()
                 raise ConvergenceError("the force residual is not finite", residual=res)
             if res <= self.tol:
                 return u, stress, tangent, fint, fext, iterations, residuals
             listed = ", ".join(f"{r:.2e}" for r in residuals)
             stall = None
-            if iterations >= self.max_iter:
+            if following is not None:
+                if len(residuals) - following > self.max_iter:
+                    stall = (f"Newton did not converge in {self.max_iter} iterations with the points "
+                             f"following the iterates (residuals {listed})")
+            elif iterations >= self.max_iter:
                 stall = f"Newton did not converge in {self.max_iter} iterations (residuals {listed})"
             elif iterations >= 4 and res > residuals[0]:
                 stall = f"Newton is diverging (residuals {listed})"
@@ -469,22 +506,46 @@ class Solver:
                 # no progress over two iterations: typically points flipping between two
                 # contact states (stick/slip) from one iterate to the next; a smaller step helps
                 stall = f"Newton stagnates (residuals {listed})"
-            if stall is not None:
-                if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
-                    # the points hold the last iterate: solve them again at the best one
+            if stall is None:
+                if following is not None:
+                    self.points.commit()
+                    base = u
+                u = newton_update(tangent, fint)
+                iterations += 1
+                continue
+            if following is None and self.follow_tol is not None and best[0] <= self.follow_tol:
+                if best[1] is not u:
                     u = best[1]
                     stress, tangent, fint, res = evaluate(u)
                     residuals.append(res)
                     iterations += 1
-                    log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, res)
-                if self.accept_tol is not None and res <= self.accept_tol:
-                    self.loose_steps += 1
-                    log.warning("step %d: %s; accepted at residual %.2e <= accept_tol %.2e",
-                                self.step + 1, stall, res, self.accept_tol)
-                    return u, stress, tangent, fint, fext, iterations, residuals
-                raise ConvergenceError(stall, residual=res)
-            u = u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
-            iterations += 1
+                    if res <= self.tol:
+                        return u, stress, tangent, fint, fext, iterations, residuals
+                log.info("step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e",
+                         self.step + 1, lam, stall, res)
+                self.points.snapshot()
+                self.points.commit()
+                base, following = u, len(residuals) - 1
+                self.followed_steps += 1
+                u = newton_update(tangent, fint)
+                iterations += 1
+                continue
+            if following is not None:
+                self.points.rollback()
+                base, res = self.u, math.inf
+            if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
+                # the points hold another iterate: solve them again at the best one
+                u = best[1]
+                stress, tangent, fint, res = evaluate(u)
+                residuals.append(res)
+                iterations += 1
+                log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, res)
+            if self.accept_tol is not None and res <= self.accept_tol:
+                self.loose_steps += 1
+                log.warning("step %d: %s; accepted at residual %.2e <= accept_tol %.2e",
+                            self.step + 1, stall, res, self.accept_tol)
+                return u, stress, tangent, fint, fext, iterations, residuals
+            raise ConvergenceError(stall, residual=res)
 
     def _advance(self):
         """Run the current load step to its end (with cutbacks); commits every sub-step."""

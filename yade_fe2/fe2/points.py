@@ -10,6 +10,7 @@ The common interface (:class:`PointSet`)::
 
     stress, tangent = points.trial(dstrain)   # (n, 3) in; (n, 3), (n, 3, 3) out
     points.commit()
+    points.snapshot(); points.rollback()      # keep the committed laws; return to them
     points.stress                             # committed stress (n, 3)
     points.fields()                           # {name: (n,) array}, NaN where a law lacks it
     points.states()                           # [bytes] one pickled committed law per point
@@ -87,6 +88,13 @@ class _Block:
         for law in self.laws:
             law.commit()
 
+    def snapshot(self, _=None):
+        self._saved = self.states()
+
+    def rollback(self, _=None):
+        self.laws = [pickle.loads(s) for s in self._saved]
+        return self.stress()
+
     def fields(self, _=None):
         return [law.fields() for law in self.laws]
 
@@ -139,6 +147,14 @@ class PointSet:
     def commit(self):
         raise NotImplementedError
 
+    def snapshot(self):
+        """Keep a copy of every committed law (where it lives), for :meth:`rollback`."""
+        raise NotImplementedError
+
+    def rollback(self):
+        """Return every law to its state at the last :meth:`snapshot`."""
+        raise NotImplementedError
+
     def fields(self):
         raise NotImplementedError
 
@@ -184,6 +200,12 @@ class SerialPoints(PointSet):
             raise RuntimeError("commit() called before a successful trial()")
         self.block.commit()
         self.stress, self._last = self._last, None
+
+    def snapshot(self):
+        self.block.snapshot()
+
+    def rollback(self):
+        self.stress, self._last = self.block.rollback(), None
 
     def fields(self):
         return _merge_fields(self.block.fields(), self.n)
@@ -327,6 +349,13 @@ class ProcessPoints(PointSet):
         self._call("commit", [None] * len(self.blocks))
         self.stress, self._last = self._last, None
 
+    def snapshot(self):
+        self._call("snapshot", [None] * len(self.blocks))
+
+    def rollback(self):
+        self.stress = np.concatenate(self._call("rollback", [None] * len(self.blocks))).reshape(-1, 3)
+        self._last = None
+
     def fields(self):
         parts = self._call("fields", [None] * len(self.blocks))
         return _merge_fields([d for part in parts for d in part], self.n)
@@ -441,6 +470,13 @@ class MPIPoints(PointSet):
             raise RuntimeError("commit() called before a successful trial()")
         self._results(self._call("commit", [None] * len(self.blocks)))
         self.stress, self._last = self._last, None
+
+    def snapshot(self):
+        self._results(self._call("snapshot", [None] * len(self.blocks)))
+
+    def rollback(self):
+        parts = self._results(self._call("rollback", [None] * len(self.blocks)))
+        self.stress, self._last = np.concatenate(parts).reshape(-1, 3), None
 
     def fields(self):
         parts = self._results(self._call("fields", [None] * len(self.blocks)))
