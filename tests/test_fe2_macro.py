@@ -161,7 +161,7 @@ def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
     above the one with it: Newton alternates between iterates with and without the jump, so the
     step fails, however cut; with the points following the iterates from the stall on, the jump
     stays and Newton converges to 1e-6 in every step, at lateral equilibrium with σ3 (σ_xx = -σ3
-    at every point: smooth platens, uniform state)."""
+    at every point: smooth platens, uniform state), and the same with the points in workers."""
     from yade_fe2.curves import read_curve
 
     kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
@@ -172,12 +172,16 @@ def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
         with pytest.raises(ConvergenceError, match="Newton stagnates|Newton is diverging"):
             run_biaxial(str(tmp_path / "restart"), factory=Lock, follow_tol=None, **kw)
         out = run_biaxial(str(tmp_path / "follow"), factory=Lock, **kw)
+        run_biaxial(str(tmp_path / "workers"), factory=Lock, mode="processes", workers=2, **kw)
     finally:
         Lock.threshold = math.inf
     assert out["followed_steps"] >= 1 and out["cutbacks"] == 0
     c = read_curve(str(tmp_path / "follow" / "curve.csv"))
     assert np.all(c["residual"][1:] <= 1e-6)
     np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
+    w = read_curve(str(tmp_path / "workers" / "curve.csv"))
+    for name in ("sxx", "syy", "ev", "iterations"):
+        np.testing.assert_array_equal(w[name], c[name])  # the same when the points live in workers
 
 
 def test_point_sets_roll_back_to_their_snapshot():
