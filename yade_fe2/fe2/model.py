@@ -285,9 +285,9 @@ class Solver:
 
     Past the peak, a cell's stress can jump with its strain increment (a slip cascade that one
     iterate's increment sets off and the next one's does not), so that Newton alternates between
-    iterates and stalls on a residual floor however small the step. Where Newton stalls and its
-    best iterate's residual is at most ``follow_tol``, the points are committed at that iterate
-    and then *follow* the iterates: each later iterate is solved from the one before and
+    iterates and stalls on a residual floor however small the step. Where Newton stalls at an
+    iterate whose residual is at most ``follow_tol`` (the last one, or else the best one solved
+    again), the points are committed at that iterate and then *follow* the iterates: each later iterate is solved from the one before and
     committed, so a cascade once set off stays in the cells' history (as it would under a
     continuous load path), and Newton converges to ``tol`` with every cell in equilibrium. The
     cells' history then includes the few last Newton corrections of the step as part of its
@@ -513,14 +513,15 @@ class Solver:
                 u = newton_update(tangent, fint)
                 iterations += 1
                 continue
-            if following is None and self.follow_tol is not None and best[0] <= self.follow_tol:
-                if best[1] is not u:
-                    u = best[1]
-                    stress, tangent, fint, res = evaluate(u)
-                    residuals.append(res)
-                    iterations += 1
-                    if res <= self.tol:
-                        return u, stress, tangent, fint, fext, iterations, residuals
+            if following is None and self.follow_tol is not None and res > self.follow_tol >= best[0]:
+                # the points hold the last iterate: solve them again at the best one
+                u = best[1]
+                stress, tangent, fint, res = evaluate(u)
+                residuals.append(res)
+                iterations += 1
+                if res <= self.tol:
+                    return u, stress, tangent, fint, fext, iterations, residuals
+            if following is None and self.follow_tol is not None and res <= self.follow_tol:
                 log.info("step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e",
                          self.step + 1, lam, stall, res)
                 self.points.snapshot()
