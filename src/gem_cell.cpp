@@ -639,10 +639,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             // No equilibrium that a single return mapping from the committed state reaches (a
             // collapse: the forces of that mapping do no dissipative work along a path, and the
             // relaxation and the continuation wander). The dissipative relaxation from Newton's
-            // start settles, like DEM, and Newton and the continuation finish from there.
+            // start settles, like DEM, to the tolerance itself (where the start is already near
+            // equilibrium, Newton's trouble is there), and Newton and the continuation finish
+            // from where it stops.
             const int before = rep.relaxation_steps;
             restart(du_start);
-            relax(stress_mask, opts.path_steps, opts.relax_tol, true);
+            relax(stress_mask, opts.path_steps, opts.tol, true);
             rep.dissipative_steps = rep.relaxation_steps - before;
             evaluate(true);
             measure();
