@@ -45,7 +45,12 @@ def main(argv=None):
     ap.add_argument("--accept-tol", type=float, default=None,
                     help="accept stalled macro Newton iterates at or below this residual (run_biaxial's "
                          "accept_tol; off by default); results go to a folder suffixed _accept<tol>")
+    ap.add_argument("--follow-tol", type=float, default=1e-3,
+                    help="largest residual of a stalled macro Newton iterate from which the cells follow "
+                         "the iterates (run_biaxial's follow_tol; default 1e-3, 0: never); another value "
+                         "puts the results in a folder suffixed _follow<tol>")
     args = ap.parse_args(argv)
+    follow = args.follow_tol or None
     q = args.quick
     mesh = args.mesh or ("1x2" if q else "2x4")
     grains = args.grains or (50 if q else 200)
@@ -54,6 +59,8 @@ def main(argv=None):
     name = ("fe2_biaxial_quick" if q else f"fe2_biaxial_{mesh}_{grains}g") + f"_phi{args.friction:g}"
     if args.accept_tol is not None:
         name += f"_accept{args.accept_tol:g}"
+    if follow != 1e-3:
+        name += f"_follow{args.follow_tol:g}"
     work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
@@ -72,7 +79,8 @@ def main(argv=None):
         mode = "processes" if args.workers > 1 else "serial"
         curve, failure = C.fe2_biaxial_run(out, GemFactory(s3, grains=grains, seed=1, friction_deg=args.friction),
                                            sigma3=s3, axial_strain=strain, steps=steps, mesh=mesh, mode=mode,
-                                           workers=args.workers, plots=True, accept_tol=args.accept_tol)
+                                           workers=args.workers, plots=True, accept_tol=args.accept_tol,
+                                           follow_tol=follow)
         k = int(np.argmax(curve["q"]))
         summary = {"peak_deviator": float(curve["q"][k]), "axial_strain_at_peak": float(-curve["eyy"][k]),
                    "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
@@ -127,7 +135,8 @@ def main(argv=None):
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
              f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6 "
-             "(where Newton stalls below 1e-3, the cells follow its iterates: the 'followed steps' column)"
+             + (f"(where Newton stalls at or below {follow:g}, the cells follow its iterates: the 'followed steps' column)"
+                if follow else "(the cells never follow the Newton iterates)")
              + ("" if args.accept_tol is None else f" (a stalled iterate accepted at <= {args.accept_tol:g}: "
                 "the 'loose steps' column)") + ", "
              f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "

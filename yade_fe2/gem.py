@@ -74,8 +74,9 @@ class SolverOptions:
         Relative unbalanced force (and stress error) at which the relaxation hands over to
         Newton.
     path_steps : int
-        Steps of the dissipative relaxation where the continuation fails (0 turns it off; no
-        stall stop). Its equilibria depend on the relaxation's path, so it is kept for where no
+        Steps of the dissipative relaxation where the continuation fails (0 turns it off). It
+        runs to ``tol`` itself (no stall stop), then Newton and the continuation finish if it
+        has not got there. Its equilibria depend on the relaxation's path, so it is kept for where no
         other path converges: used first, it made the 200-grain biaxial (seeds 1–3) 30 %
         faster but moved its pre-peak curve 0.5–0.9 % off YADE DEM at I = 2.5e-5 (0.2 % with
         the return mapping from the committed state), and FE² Newton stagnated at 1e-6 on the
