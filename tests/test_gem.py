@@ -348,3 +348,24 @@ def test_collapse_settles_by_the_dissipative_relaxation():
     assert substepped.substeps > 1 and substepped.dissipative_steps == 0
     assert abs(r.stress[1] / substepped.stress[1] - 1) < 1e-3
     assert r.stress[1] > 1.03 * GemCell(cell).stress[1]  # the collapse: |σyy| fell by over 3 %
+
+
+NEAR = os.path.join(os.path.dirname(__file__), "data", "collapse200_near.npz")
+# The cell of Gauss point 109 of the same run at 0.3 MPa (step 20, sub-step 1/64): its increment
+# starts within 1e-4 of equilibrium, and Newton and the continuation fail from there even after
+# 8 step cuts (28 s).
+NEAR_DE = [0.00016992175874236943, -8.675687039812272e-05, -4.6985071407932015e-06]
+
+
+def test_collapse_that_starts_near_equilibrium_settles_too():
+    """The dissipative relaxation runs to the tolerance itself, not to the relaxation's 1e-4
+    hand-over, since here Newton fails from within 1e-4 (measured: 2106 dissipative steps,
+    0.2 s, no cut)."""
+    cell = Cell.load(NEAR)
+    with pytest.raises(ConvergenceError):
+        GemCell(cell, SolverOptions(path_steps=0, max_cuts=0)).trial(NEAR_DE)
+    gem = GemCell(cell, SolverOptions(max_cuts=0))
+    r = gem.trial(NEAR_DE)
+    assert r.dissipative_steps > 0 and r.residual < 1e-8
+    gem.commit()
+    assert equilibrium_residual(gem.cell()) < 1e-8
