@@ -231,6 +231,7 @@ EXISTING = (
     ("bench_fe2.py", ("bench_fe2.md",)),
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
+    ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --follow-tol 1e-2", ("fe2_biaxial_4x8_200g_phi25_follow0.01", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --accept-tol 1e-4", ("fe2_biaxial_4x8_200g_phi25_accept0.0001", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --accept-tol 1e-3 --workers 1", ("fe2_biaxial_4x8_200g_phi25_accept0.001", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --friction 15", ("fe2_biaxial_4x8_200g_phi15", "table.md")),
