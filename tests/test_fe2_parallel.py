@@ -102,3 +102,43 @@ def test_worker_errors_are_reported():
     serial = SerialPoints(Fragile, 9)
     with pytest.raises(ConvergenceError, match="point 5: strain increment"):
         serial.trial(np.full((9, 3), 2e-3))
+
+
+MPI_FOLLOW = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_fe2_macro import Lock
+from yade_fe2.fe2 import run_biaxial
+Lock.threshold = {threshold!r}
+run_biaxial({out!r}, factory=Lock, mode="mpi", axial_strain=0.01, steps=2, mesh="1x2", smooth=True,
+            max_cutbacks=1, vtk=False, hdf5=False, plots=False, save_cells="none")
+"""
+
+
+def test_points_follow_the_iterates_the_same_over_mpi(tmp_path):
+    """The points' snapshot, commits while following and (here unused) rollback run on the MPI
+    ranks that own them: the run of test_fe2_macro's Lock law that needs following gives the same
+    curve under mpirun -n 2 as in one process."""
+    from test_fe2_macro import Lock
+
+    from yade_fe2.curves import read_curve
+    from yade_fe2.fe2 import run_biaxial
+
+    kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
+              plots=False, save_cells="none")
+    run_biaxial(str(tmp_path / "smooth"), factory=Lock, **kw)
+    threshold = float(read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7)
+    Lock.threshold = threshold
+    try:
+        out = run_biaxial(str(tmp_path / "serial"), factory=Lock, **kw)
+    finally:
+        Lock.threshold = float("inf")
+    assert out["followed_steps"] >= 1
+    script = tmp_path / "follow_mpi.py"
+    script.write_text(MPI_FOLLOW.format(tests=os.path.dirname(os.path.abspath(__file__)), threshold=threshold,
+                                        out=str(tmp_path / "mpi")))
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    run = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, str(script)],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr
+    assert curve_without_wall_time(str(tmp_path / "serial")) == curve_without_wall_time(str(tmp_path / "mpi"))
