@@ -287,9 +287,10 @@ class Solver:
     iterate's increment sets off and the next one's does not), so that Newton alternates between
     iterates and stalls on a residual floor however small the step. Where Newton stalls at an
     iterate whose residual is at most ``follow_tol`` (the last one, or else the best one solved
-    again), the points are committed at that iterate and then *follow* the iterates: each later iterate is solved from the one before and
-    committed, so a cascade once set off stays in the cells' history (as it would under a
-    continuous load path), and Newton converges to ``tol`` with every cell in equilibrium. The
+    again), the points are committed at that iterate and then *follow* the iterates: each later
+    iterate is solved from the one before and committed, so a cascade once set off stays in the
+    cells' history (as it would under a continuous load path), and Newton converges to ``tol``
+    with every cell in equilibrium. The
     cells' history then includes the few last Newton corrections of the step as part of its
     load path. Their laws are kept (``points.snapshot``) when the following begins, and
     restored if it fails within ``max_iter`` iterations (then the step is cut back as usual).
@@ -321,8 +322,8 @@ class Solver:
         Largest residual at which a stalled Newton iteration is accepted (see above); None (the
         default) never accepts one above ``tol``. Must be >= ``tol``.
     follow_tol : float, optional
-        Largest residual of a stalled step's best iterate from which the points follow the
-        iterates (see above; default 1e-3); None never. Must be >= ``tol``.
+        Largest residual of the stalled iterate (or of the best one, solved again) from which the
+        points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -475,21 +476,29 @@ class Solver:
         def newton_update(tangent, fint):
             return u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
 
+        def again_at_best():
+            """The points hold another iterate: solve them again at the best one."""
+            nonlocal u, iterations
+            u = best[1]
+            state = evaluate(u)
+            residuals.append(state[3])
+            iterations += 1
+            log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, state[3])
+            return state
+
         while True:
             try:
                 stress, tangent, fint, res = evaluate(u)
+                residuals.append(res)
+                log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
+                if not math.isfinite(res):
+                    raise ConvergenceError("the force residual is not finite", residual=res)
             except ConvergenceError:
                 if following is not None:
                     self.points.rollback()
                 raise
-            residuals.append(res)
             if following is None and res < best[0]:
                 best = (res, u)
-            log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
-            if not math.isfinite(res):
-                if following is not None:
-                    self.points.rollback()
-                raise ConvergenceError("the force residual is not finite", residual=res)
             if res <= self.tol:
                 return u, stress, tangent, fint, fext, iterations, residuals
             listed = ", ".join(f"{r:.2e}" for r in residuals)
@@ -514,11 +523,7 @@ class Solver:
                 iterations += 1
                 continue
             if following is None and self.follow_tol is not None and res > self.follow_tol >= best[0]:
-                # the points hold the last iterate: solve them again at the best one
-                u = best[1]
-                stress, tangent, fint, res = evaluate(u)
-                residuals.append(res)
-                iterations += 1
+                stress, tangent, fint, res = again_at_best()
                 if res <= self.tol:
                     return u, stress, tangent, fint, fext, iterations, residuals
             if following is None and self.follow_tol is not None and res <= self.follow_tol:
@@ -535,12 +540,7 @@ class Solver:
                 self.points.rollback()
                 base, res = self.u, math.inf
             if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
-                # the points hold another iterate: solve them again at the best one
-                u = best[1]
-                stress, tangent, fint, res = evaluate(u)
-                residuals.append(res)
-                iterations += 1
-                log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, res)
+                stress, tangent, fint, res = again_at_best()
             if self.accept_tol is not None and res <= self.accept_tol:
                 self.loose_steps += 1
                 log.warning("step %d: %s; accepted at residual %.2e <= accept_tol %.2e",
