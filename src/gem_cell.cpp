@@ -78,7 +78,7 @@ void Cell::evaluate(bool jacobian) {
     for (std::size_t c = 0; c < m; ++c) {
         const Pair& p = pairs_[c];
         const int i = p.i, j = p.j;
-        const Vec2 l0 = x_.row(j).transpose() - x_.row(i).transpose() + H_ * Vec2(p.sx, p.sy);
+        const Vec2 l0 = committed_branch(p);
         const Vec2 ui = du_.segment<2>(3 * i), uj = du_.segment<2>(3 * j);
         const double qi = du_[3 * i + 2], qj = du_[3 * j + 2];
         const Vec2 l = F * l0 + uj - ui;
@@ -200,8 +200,7 @@ void Cell::set_path_reference() {
     ref_l_.resize(m, 2);
     for (std::size_t c = 0; c < m; ++c) {
         const Pair& p = pairs_[c];
-        const Vec2 l0 = x_.row(p.j).transpose() - x_.row(p.i).transpose() + H_ * Vec2(p.sx, p.sy);
-        ref_l_.row(c) = (F * l0 + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i)).transpose();
+        ref_l_.row(c) = (F * committed_branch(p) + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i)).transpose();
     }
     ref_q_.resize(n_);
     for (int a = 0; a < n_; ++a) ref_q_[a] = du_[3 * a + 2];
@@ -620,14 +619,20 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             evaluate(true);
             measure();
         };
-        restart(du_start);
-        if (opts.relax_steps > 0) {
-            // Relaxation, then Newton from where it ended.
-            relax(stress_mask, opts.relax_steps, opts.relax_tol, false);
+        // A relaxation from Newton's start, then Newton (up to `limit` iterations in all) from
+        // where it ended.
+        auto relax_then_newton = [&](int steps, double goal, bool path, int limit) {
+            restart(du_start);
+            relax(stress_mask, steps, goal, path);
             evaluate(true);
             measure();
-            if (!rep.needs_refresh) ok = newton(std::min(opts.max_iter, rep.iterations + opts.newton_iter));
-        }
+            if (!rep.needs_refresh) ok = newton(limit);
+        };
+        if (opts.relax_steps > 0)
+            relax_then_newton(opts.relax_steps, opts.relax_tol, false,
+                              std::min(opts.max_iter, rep.iterations + opts.newton_iter));
+        else
+            restart(du_start);
         if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, opts.max_iter);
         if (!ok && !rep.needs_refresh && du_start.any()) {
             // A predicted start can lie on the far side of an instability: once more from the
@@ -643,12 +648,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             // equilibrium, Newton's trouble is there), and Newton and the continuation finish
             // from where it stops.
             const int before = rep.relaxation_steps;
-            restart(du_start);
-            relax(stress_mask, opts.path_steps, opts.tol, true);
+            relax_then_newton(opts.path_steps, opts.tol, true, rep.iterations + opts.newton_iter);
             rep.dissipative_steps = rep.relaxation_steps - before;
-            evaluate(true);
-            measure();
-            if (!rep.needs_refresh) ok = newton(rep.iterations + opts.newton_iter);
             if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, rep.iterations + opts.max_iter);
         }
     }

@@ -15,9 +15,9 @@
 // relaxation stalls (a slow rearrangement) or Newton still fails. Where the continuation fails
 // too (a collapse, whose next stable state no single return mapping from the committed state
 // reaches), a dissipative relaxation, whose friction works along its path as in DEM, settles the
-// cell and Newton finishes. Grains whose loaded contacts
-// all slide have no rotational stiffness; their rotation step in both iterations is the exact root of their moment instead
-// of the linear step (see free_rotation_steps).
+// cell and Newton finishes. Grains whose loaded contacts all slide have no rotational
+// stiffness; their rotation step in Newton and the continuation is the exact root of their
+// moment instead of the linear step (see free_rotation_steps).
 //
 // Sign conventions follow yade_fe2/cell.py: (fn, ft) is the force on grain i by grain j in the
 // (n, t) frame, n from i to the image of j, fn < 0 in compression; stresses tension-positive in
@@ -143,6 +143,10 @@ public:
 
 private:
     void evaluate(bool jacobian);
+    // Branch vector of a pair (centre of i to the image of j) in the committed state.
+    Vec2 committed_branch(const Pair& p) const {
+        return x_.row(p.j).transpose() - x_.row(p.i).transpose() + H_ * Vec2(p.sx, p.sy);
+    }
     // Makes the trial state the reference of the tangential return mapping (see path_ref_).
     void set_path_reference();
     void compute_closing_bound();
