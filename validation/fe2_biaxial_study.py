@@ -45,12 +45,14 @@ def main(argv=None):
     ap.add_argument("--accept-tol", type=float, default=None,
                     help="accept stalled macro Newton iterates at or below this residual (run_biaxial's "
                          "accept_tol; off by default); results go to a folder suffixed _accept<tol>")
-    ap.add_argument("--follow-tol", type=float, default=1e-3,
+    ap.add_argument("--follow-tol", type=float, default=None,
                     help="largest residual of a stalled macro Newton iterate from which the cells follow "
-                         "the iterates (run_biaxial's follow_tol; default 1e-3, 0: never); another value "
-                         "puts the results in a folder suffixed _follow<tol>")
+                         "the iterates (run_biaxial's follow_tol; default: the solver's FOLLOW_TOL, 0: never); "
+                         "another value puts the results in a folder suffixed _follow<tol>")
     args = ap.parse_args(argv)
-    follow = args.follow_tol or None
+    from yade_fe2.fe2.model import FOLLOW_TOL
+
+    follow = FOLLOW_TOL if args.follow_tol is None else args.follow_tol or None
     q = args.quick
     mesh = args.mesh or ("1x2" if q else "2x4")
     grains = args.grains or (50 if q else 200)
@@ -59,7 +61,7 @@ def main(argv=None):
     name = ("fe2_biaxial_quick" if q else f"fe2_biaxial_{mesh}_{grains}g") + f"_phi{args.friction:g}"
     if args.accept_tol is not None:
         name += f"_accept{args.accept_tol:g}"
-    if follow != 1e-3:
+    if follow != FOLLOW_TOL:
         name += f"_follow{args.follow_tol:g}"
     work = os.path.join(C.WORK, f"{name}_{mesh}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)

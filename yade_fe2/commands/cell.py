@@ -109,6 +109,13 @@ def _progress(args, label):
     return show
 
 
+def _solver_work(s):
+    """The solver's work in an element test's summary, as printed after its wall time."""
+    return (f"{s['wall_time']:.1f} s, {s['iterations']} iterations ({s['damped_iterations']} pseudo-transient), "
+            f"{s['relaxation_steps']} relaxation steps ({s['collapse_steps']} steps settled a collapse "
+            f"by {s['dissipative_steps']} dissipative ones)")
+
+
 def _report(summary, files):
     return dict({k: v for k, v in summary.items() if k != "initial_tangent"}, **{k: os.path.abspath(v) for k, v in files.items()})
 
@@ -124,9 +131,7 @@ def run_biaxial(args):
     s = res["summary"]
     if not args.json:
         print(f"GEM biaxial of {s['n_grains']} grains to {args.axial_strain:g} axial strain in {s['steps']} steps: "
-              f"{s['wall_time']:.1f} s, {s['iterations']} iterations ({s['damped_iterations']} pseudo-transient), "
-              f"{s['relaxation_steps']} relaxation steps ({s['collapse_steps']} steps settled a collapse "
-              f"by {s['dissipative_steps']} dissipative ones)")
+              + _solver_work(s))
         print(f"  E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.3f} (initial tangent: {s['young_tangent'] / 1e6:.4g} MPa, "
               f"{s['poisson_tangent']:.3f}), peak σ1/σ3 = {s['peak_stress_ratio']:.3f} (φ = {s['peak_friction_deg']:.1f}°) "
               f"at {100 * s['peak_axial_strain']:.2f} %  -> {res['files']['csv']}")
@@ -170,9 +175,7 @@ def run_shear(args):
     s = res["summary"]
     if not args.json:
         print(f"GEM simple shear of {s['n_grains']} grains to γ = {args.gamma:g} in {s['steps']} steps: "
-              f"{s['wall_time']:.1f} s, {s['iterations']} iterations ({s['damped_iterations']} pseudo-transient), "
-              f"{s['relaxation_steps']} relaxation steps ({s['collapse_steps']} steps settled a collapse "
-              f"by {s['dissipative_steps']} dissipative ones)")
+              + _solver_work(s))
         print(f"  G = {s['shear_modulus'] / 1e6:.4g} MPa, peak |τ|/σn = {s['peak_shear_ratio']:.3f} "
               f"({s['peak_shear_friction_deg']:.1f}°), peak σ1/σ3 = {s['peak_stress_ratio']:.3f}  -> {res['files']['csv']}")
     return _report(s, res["files"])

@@ -44,9 +44,10 @@ def add_parser(sub):
     g.add_argument("--accept-tol", type=float, default=None,
                    help="accept a stalled Newton iterate whose residual is at most this (off by default; "
                         "such steps keep their residual in curve.csv and count as loose_steps)")
-    g.add_argument("--follow-tol", type=float, default=1e-3,
+    g.add_argument("--follow-tol", type=float, default=None,
                    help="where Newton stalls at a residual of at most this, the cells follow the iterates "
-                        "(committed after each) until Newton converges (default 1e-3; 0 turns it off)")
+                        "(committed after each) until Newton converges (default: the solver's, "
+                        "yade_fe2.fe2.model.FOLLOW_TOL; 0 turns it off)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
@@ -114,7 +115,8 @@ def run(args):
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
             hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,
             max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,
-            accept_tol=args.accept_tol, follow_tol=args.follow_tol or None,
+            accept_tol=args.accept_tol,
+            **({} if args.follow_tol is None else {"follow_tol": args.follow_tol or None}),
         )
     finally:
         close()

@@ -32,7 +32,7 @@ from ..curves import CurveWriter, derived
 from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import ELEMENTS, Model
+from .model import ELEMENTS, FOLLOW_TOL, Model
 from .output import CellSnapshots, Hdf5Results, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
@@ -319,7 +319,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
-                follow_tol=1e-3,
+                follow_tol=FOLLOW_TOL,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 

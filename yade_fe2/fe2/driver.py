@@ -5,7 +5,7 @@ import os
 
 from ..errors import InputError
 from .checkpoint import load_checkpoint
-from .model import Solver
+from .model import FOLLOW_TOL, Solver
 from .points import make_points
 
 __all__ = ["run_problem"]
@@ -22,7 +22,7 @@ def _check_config(saved, current):
 
 def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=None, resume=False,
                 config=None, observers=(), tol=1e-6, max_iter=20, max_cutbacks=6, progress=None,
-                comm=None, start_method="fork", accept_tol=None, follow_tol=1e-3):
+                comm=None, start_method="fork", accept_tol=None, follow_tol=FOLLOW_TOL):
     """Solve a macro problem with the point laws made by ``factory``.
 
     Parameters

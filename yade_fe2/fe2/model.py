@@ -24,9 +24,13 @@ from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS
 
 from ..errors import ConvergenceError, InputError
 
-__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS"]
+__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL"]
 
 log = logging.getLogger("yade_fe2.fe2")
+
+#: default largest residual of a stalled Newton iterate from which the points follow the
+#: iterates (:class:`Solver`)
+FOLLOW_TOL = 1e-3
 
 #: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
 ELEMENTS = {
@@ -336,7 +340,7 @@ class Solver:
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
-                 accept_tol=None, follow_tol=1e-3):
+                 accept_tol=None, follow_tol=FOLLOW_TOL):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
