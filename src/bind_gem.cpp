@@ -81,12 +81,14 @@ void bind_gem(py::module_& m) {
         .def_readwrite("relax_steps", &gem::SolveOptions::relax_steps)
         .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol)
         .def_readwrite("path_steps", &gem::SolveOptions::path_steps)
-        .def_readwrite("predictor", &gem::SolveOptions::predictor);
+        .def_readwrite("predictor", &gem::SolveOptions::predictor)
+        .def_readwrite("reuse_iter", &gem::SolveOptions::reuse_iter);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
         .def_readonly("converged", &gem::SolveReport::converged)
         .def_readonly("needs_refresh", &gem::SolveReport::needs_refresh)
         .def_readonly("iterations", &gem::SolveReport::iterations)
+        .def_readonly("reused_iterations", &gem::SolveReport::reused_iterations)
         .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
         .def_readonly("relaxation_steps", &gem::SolveReport::relaxation_steps)
         .def_readonly("dissipative_steps", &gem::SolveReport::dissipative_steps)

@@ -40,6 +40,7 @@ void Cell::set_pairs(const std::vector<Pair>& pairs) {
             throw std::invalid_argument("pair refers to a grain index outside 0..N-1");
     pairs_ = pairs;
     trial_valid_ = false;
+    step_lu_.reset();
 }
 
 void Cell::set_margin(double margin) {
@@ -298,8 +299,13 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     const int ndof = 3 * n_;
     // Force scale of an unloaded cell: below it, unbalanced forces are round-off.
     const double tiny_force = law_.kn * (n_ ? r_.mean() : 1.0) * 1e-6;
-    if (opts.predictor >= 1 && trial_valid_ && trial_predictor_.rows() == ndof &&
-        (de - e_).norm() <= 0.5 * de.norm())
+    StepFactorization& sf = *step_lu_;
+    // A repeated trial of the step (a macro Newton iteration of FE²) starts from the last one.
+    const bool repeated = opts.predictor >= 1 && trial_valid_ && trial_predictor_.rows() == ndof &&
+                          (de - e_).norm() <= 0.5 * de.norm();
+    const bool reuse = repeated && sf.converged && opts.reuse_iter > 0;
+    sf.converged = false;
+    if (repeated)
         du_ += trial_predictor_ * (de - e_);
     else if (opts.predictor >= 2 && predictor_.rows() == ndof)
         du_ = predictor_ * de;
@@ -337,16 +343,21 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     };
     measure();
 
-    SparseLU lu;
+    SparseLU& lu = sf.lu;
     SpMat K(ndof, ndof);
     const double reg = opts.regularization * law_.kn;
     // Factorizes the stiffness K = -dF/du (+ regularization, + `shift` on the diagonal) at the
-    // trial state; `fresh` chooses new pivots even where the pattern has not changed.
-    // The matrix pattern holds the blocks of every pair that has been in contact in this solve,
-    // open now or not, so that it settles after a few iterations and the factorization keeps
-    // its analysis and pivots from then on.
-    SpMat pattern(ndof, ndof), A(ndof, ndof);
-    std::vector<char> in_pattern(pairs_.size(), 0);
+    // trial state.
+    // The matrix pattern holds the blocks of every pair that has been in contact in the solves
+    // of this step, open now or not, so that it settles after a few iterations and the
+    // factorization keeps its analysis and pivots from then on.
+    if (sf.in_pattern.size() != pairs_.size() || sf.pattern.rows() != ndof) {
+        sf.in_pattern.assign(pairs_.size(), 0);
+        sf.pattern.resize(ndof, ndof);
+    }
+    SpMat& pattern = sf.pattern;
+    std::vector<char>& in_pattern = sf.in_pattern;
+    SpMat A(ndof, ndof);
     auto update_pattern = [&]() {
         bool grown = pattern.nonZeros() == 0;
         for (std::size_t c = 0; c < pairs_.size(); ++c)
@@ -365,12 +376,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         }
         pattern.setFromTriplets(zeros.begin(), zeros.end());
     };
-    auto factorize = [&](double shift, bool fresh = false) {
+    auto factorize = [&](double shift) {
         update_pattern();
         A.setFromTriplets(trip_.begin(), trip_.end());
         K = A + pattern;
         for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + shift;
-        return lu.factorize(K, fresh);
+        return lu.factorize(K);
     };
     MatX kinv_b;  // K^-1 B of the last newton_step
     // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
@@ -605,8 +616,34 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         }
     };
 
+    // Iterations on the factorization of the last converged trial of this step, whose state a
+    // repeated trial starts next to: a linear solve each, kept while each cuts the residual at
+    // least fourfold; else the trial starts again from its predicted start.
+    auto reused = [&]() {
+        for (int k = 0; k < opts.reuse_iter; ++k) {
+            if (rf < opts.tol && rs < opts.tol) return true;
+            const double before = std::sqrt(merit + rs * rs);
+            VecX d_u(ndof);
+            Vec3 d_e;
+            newton_step(stress_mask, d_u, d_e);
+            du_ += d_u;
+            e_ += d_e;
+            evaluate(true);
+            measure();
+            ++rep.reused_iterations;
+            rep.history.push_back(rf);
+            if (!(std::sqrt(merit + rs * rs) <= 0.25 * before)) break;
+        }
+        if (rf < opts.tol && rs < opts.tol) return true;
+        du_ = du_start;
+        e_ = de;
+        evaluate(true);
+        measure();
+        return false;
+    };
+
     // The fast path.
-    bool ok = newton(std::min(opts.max_iter, opts.newton_iter));
+    bool ok = (reuse && reused()) || newton(std::min(opts.max_iter, opts.newton_iter));
     if (!ok) {
         // The relaxation and the continuation start again from Newton's starting point (the
         // predicted fluctuation, or the committed state): the damped path from there, not
@@ -677,8 +714,9 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
                 measure();
             }
         }
-        if (!factorize(0.0, true))
+        if (!factorize(0.0))
             throw std::runtime_error("singular cell stiffness at the converged state");
+        sf.converged = true;
         VecX tmp_u(ndof);
         Vec3 tmp_e;
         tangent_ = newton_step(no_mask, tmp_u, tmp_e);
@@ -734,6 +772,7 @@ void Cell::commit() {
     path_ref_ = false;
     predictor_ = trial_predictor_;
     trial_valid_ = false;
+    step_lu_.reset();
 }
 
 }  // namespace gem

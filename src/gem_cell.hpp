@@ -28,10 +28,30 @@
 #include <Eigen/Sparse>
 #include <array>
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
+#include "sparse_lu.hpp"
+
 namespace gem {
+
+// A T that copies of its owner neither share nor inherit: a copy starts from T{} (caches).
+template <class T>
+class Scratch {
+public:
+    Scratch() : p_(std::make_unique<T>()) {}
+    Scratch(const Scratch&) : Scratch() {}
+    Scratch& operator=(const Scratch&) {
+        reset();
+        return *this;
+    }
+    T& operator*() { return *p_; }
+    void reset() { p_ = std::make_unique<T>(); }
+
+private:
+    std::unique_ptr<T> p_;
+};
 
 using Vec2 = Eigen::Vector2d;
 using Mat2 = Eigen::Matrix2d;
@@ -76,12 +96,14 @@ struct SolveOptions {
                                 // too (0: none; see Cell::solve)
     int predictor = 2;          // Newton's start: 0 affine, 1 warm from the last converged
                                 // solve of the step, 2 also the committed dU/dE (Cell::solve)
+    int reuse_iter = 4;         // iterations on the last converged solve's factorization (0: none)
 };
 
 struct SolveReport {
     bool converged = false;
     bool needs_refresh = false;  // grains moved beyond the candidate margin
-    int iterations = 0;
+    int iterations = 0;          // iterations with a factorization of their own
+    int reused_iterations = 0;   // iterations on the last converged solve's factorization
     int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
     int relaxation_steps = 0;    // explicit relaxation steps (not counted as iterations)
     int dissipative_steps = 0;   // of which dissipative ones (a collapse: see Cell::solve)
@@ -110,7 +132,10 @@ public:
     // by the last converged solve of this step (its fluctuation plus its dU/dE times the change
     // of increment, if that change is at most half the increment: the macro Newton iterations
     // of FE²); else, with opts.predictor == 2, from the committed dU/dE times de; else from the
-    // affine state.
+    // affine state. Such a repeated trial first iterates on the factorization of the last
+    // converged solve (up to opts.reuse_iter linear solves, while each cuts the residual at least
+    // fourfold; SolveReport::reused_iterations).
+    // Solves of one step keep one stiffness pattern and factorization (see step_lu_).
     SolveReport solve(const Vec3& de, const std::array<bool, 3>& stress_mask, const Vec3& target,
                       const SolveOptions& opts);
     // Accepts the last converged solve as the committed state.
@@ -200,6 +225,17 @@ private:
     MatX predictor_;        // committed dU/dE
     MatX trial_predictor_;  // dU/dE of the last converged solve
     bool trial_valid_ = false;
+    // The stiffness pattern and factorization of the solves of one step (from commit to
+    // commit): the pattern holds every pair loaded in them, and after a converged solve the
+    // factorization is that of its final state. Not part of the state: a copy, a new step and
+    // new pairs start without it, so results do not depend on which solves a process has made.
+    struct StepFactorization {
+        SparseLU lu;
+        SpMat pattern;
+        std::vector<char> in_pattern;
+        bool converged = false;
+    };
+    Scratch<StepFactorization> step_lu_;
 };
 
 }  // namespace gem

@@ -51,7 +51,7 @@ bool SparseLU::full_factor(const Matrix& A) {
     return rcond_fresh_ > 0.0;
 }
 
-bool SparseLU::factorize(const Matrix& A, bool fresh) {
+bool SparseLU::factorize(const Matrix& A) {
     if (A.rows() != A.cols() || !A.isCompressed())
         throw std::invalid_argument("SparseLU needs a compressed square matrix");
     int* Ap = const_cast<int*>(A.outerIndexPtr());
@@ -66,7 +66,7 @@ bool SparseLU::factorize(const Matrix& A, bool fresh) {
         if (!klu_->symbolic) throw std::runtime_error("KLU could not analyze the cell stiffness");
         return full_factor(A);
     }
-    if (fresh || !klu_->numeric) return full_factor(A);
+    if (!klu_->numeric) return full_factor(A);
     if (!klu_refactor(Ap, Ai, Ax, klu_->symbolic, klu_->numeric, &klu_->c) || klu_->c.status != KLU_OK)
         return full_factor(A);
     klu_rcond(klu_->symbolic, klu_->numeric, &klu_->c);

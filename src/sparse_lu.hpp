@@ -1,5 +1,5 @@
 // Sparse LU of the cell stiffness by SuiteSparse KLU, keeping the symbolic analysis and the pivot
-// sequence while the sparsity pattern does not change (the iterations of one solve): a numeric
+// sequence while the sparsity pattern does not change (the solves of one step): a numeric
 // refactorization then costs about 60 % of a fresh factorization (1.5 against 2.6 ms for 400
 // grains). A refactorization whose pivots degrade (KLU's condition estimate below 1e-3 of that
 // of the last fresh factorization) is redone from scratch, so results never rest on a stale
@@ -20,9 +20,8 @@ public:
     SparseLU(const SparseLU&) = delete;
     SparseLU& operator=(const SparseLU&) = delete;
 
-    // Factorizes a compressed square matrix; false if it is numerically singular. With `fresh`,
-    // pivots are chosen anew even if the pattern is unchanged.
-    bool factorize(const Matrix& A, bool fresh = false);
+    // Factorizes a compressed square matrix; false if it is numerically singular.
+    bool factorize(const Matrix& A);
     // Solves A X = B for the last factorized A (every column of B).
     Eigen::MatrixXd solve(const Eigen::MatrixXd& B) const;
 

@@ -252,6 +252,26 @@ def test_warm_start_of_repeated_trials(packed60):
     np.testing.assert_allclose(rw.tangent, rc.tangent, rtol=0, atol=1e-7 * abs(rc.tangent).max())
 
 
+def test_repeated_trials_reuse_the_last_factorization(packed60):
+    """A repeated trial iterates on the factorization of the step's last converged trial before
+    any of its own: the same equilibrium and the same exact tangent as without (measured: 1
+    reused iteration and none factorized, against 1 factorized), and a new step (after a commit)
+    or a copy never inherits it."""
+    de = np.array([1.5e-4, -1e-3, 0.0])
+    reuse = GemCell(packed60, SolverOptions(tol=1e-10))
+    fresh = GemCell(packed60, SolverOptions(tol=1e-10, reuse_iter=0))
+    for gem in (reuse, fresh):
+        gem.trial(de)
+    rr, rf = reuse.trial(de * (1 + 1e-2)), fresh.trial(de * (1 + 1e-2))
+    assert rr.reused_iterations >= 1 and rr.iterations < rf.iterations and rf.reused_iterations == 0
+    assert rr.residual < 1e-10 and rf.residual < 1e-10
+    np.testing.assert_allclose(rr.stress, rf.stress, rtol=0, atol=1e-9 * abs(rf.stress).max())
+    np.testing.assert_allclose(rr.tangent, rf.tangent, rtol=0, atol=1e-8 * abs(rf.tangent).max())
+    assert reuse.copy().trial(de * (1 + 2e-4)).reused_iterations == 0
+    reuse.commit()
+    assert reuse.trial(de).reused_iterations == 0
+
+
 def test_weakly_held_grains_do_not_spin(packed60):
     """Grains held by fewer than two contacts carry no force at equilibrium and their rotation
     is undetermined: the solver leaves it unchanged, and the cell stays in equilibrium (before

@@ -91,6 +91,14 @@ class SolverOptions:
         solve (a collapse past the peak); a solve that needs more fails.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
+    reuse_iter : int
+        Iterations of a repeated trial (the predictor's case 1) on the factorization of the last
+        converged trial of the step, before any factorization of its own; they go on while each
+        cuts the residual at least fourfold, else the trial starts again as usual (0 turns them
+        off). The stiffness pattern and factorization are kept between the trials of a step
+        (not across commits, copies or saved states, so results never depend on them beyond
+        round-off). On the 400-grain cells of ``validation/bench_fe2.py``'s smooth biaxial
+        (a point's 16 trials of 5 steps, replayed 20 times): 4.85 s against 5.4 s with 0.
     predictor : int
         Where Newton (and, if it stalls, the continuation) starts: 0 the affine state; 1 the
         last converged trial of the same step corrected by its ``dU/dE`` for the change of
@@ -112,13 +120,14 @@ class SolverOptions:
     margin: float = 0.25
     max_margin: float = 3.0
     regularization: float = 1e-10
+    reuse_iter: int = 4
     predictor: int = 2
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
             raise InputError(f"tolerance must be in (0, 1), got {self.tol!r}")
-        if self.max_iter < 1 or self.newton_iter < 0 or self.max_cuts < 0:
-            raise InputError("max_iter must be >= 1, newton_iter and max_cuts >= 0")
+        if self.max_iter < 1 or self.newton_iter < 0 or self.max_cuts < 0 or self.reuse_iter < 0:
+            raise InputError("max_iter must be >= 1, newton_iter, reuse_iter and max_cuts >= 0")
         if not self.margin > 0:
             raise InputError(f"margin must be > 0 (a fraction of the mean diameter), got {self.margin!r}")
         if self.relax_steps < 0 or self.path_steps < 0 or not (0 < self.relax_tol < 1):
@@ -132,7 +141,7 @@ class SolverOptions:
     def core(self):
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
-        o.newton_iter, o.predictor = self.newton_iter, int(self.predictor)
+        o.newton_iter, o.predictor, o.reuse_iter = self.newton_iter, int(self.predictor), int(self.reuse_iter)
         o.relax_steps, o.relax_tol, o.path_steps = self.relax_steps, self.relax_tol, self.path_steps
         return o
 
@@ -152,6 +161,9 @@ class StepResult:
     iterations, damped_iterations : int
         Equilibrium iterations (one sparse factorization each) in all substeps, and how many of
         them were pseudo-transient continuation (where Newton's method stalled).
+    reused_iterations : int
+        Iterations on the factorization of the step's last converged trial (a repeated trial,
+        see ``SolverOptions.reuse_iter``), not counted in ``iterations``.
     relaxation_steps, dissipative_steps : int
         Explicit relaxation steps (one force evaluation each, no factorization) in all substeps,
         and how many of them were dissipative (a collapse, where the continuation failed).
@@ -167,6 +179,7 @@ class StepResult:
     tangent: np.ndarray
     strain_increment: np.ndarray
     iterations: int = 0
+    reused_iterations: int = 0
     damped_iterations: int = 0
     relaxation_steps: int = 0
     dissipative_steps: int = 0
@@ -311,6 +324,7 @@ class GemCell:
         for _ in range(6):
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
+            result.reused_iterations += rep.reused_iterations
             result.damped_iterations += rep.damped_iterations
             result.relaxation_steps += rep.relaxation_steps
             result.dissipative_steps += rep.dissipative_steps
