@@ -537,9 +537,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // Explicit damped relaxation of the grains (FIRE, Bitzek et al. 2006, in the semi-implicit
     // form of Guenole et al. 2020) on the residual of the step, with the stress-driven strains of
     // `mask` relaxed towards their targets on the affine stiffness. The mass of every degree of
-    // freedom bounds its stiffness row (Gershgorin, from the grain's loaded contacts), so a unit
-    // time step is stable; a step costs one evaluation of the contact forces and no
-    // factorization. It takes the cell to near the next equilibrium (relative unbalanced force
+    // freedom bounds its stiffness row (Gershgorin, from the grain's loaded contacts), so no
+    // frequency exceeds 1 and steps up to dt = 2, the leapfrog limit, are stable: dt_max = 2
+    // (against 1, the 200-grain biaxial of validation/gem_vs_dem.py took 4.0, 2.6, 3.0 s against
+    // 4.4, 3.2, 3.6 s, with the same agreement with DEM before the peak), except on a
+    // dissipative path, which keeps 1 to follow its DEM-like path more closely. A step costs
+    // one evaluation of the contact forces and no factorization. It takes the cell to near the next equilibrium (relative unbalanced force
     // below `goal`), where Newton takes over. It stops early after max_steps, after
     // `stall_steps` steps that did not halve the residual (a slow rearrangement, which the
     // continuation crosses in fewer, implicit steps), or when grains move beyond the candidate
@@ -548,7 +551,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // in DEM, instead of from the committed state, so sliding does work against friction along
     // the path and the cell settles (no stall stop then).
     auto relax = [&](const std::array<bool, 3>& mask, int max_steps, double goal, bool path) {
-        constexpr double dt_max = 1.0, beta = 0.5;
+        const double dt_max = path ? 1.0 : 2.0, beta = 0.5;
         const int stall_steps = path ? max_steps : 300;
         const double kn = law_.kn, kt = law_.kt;
         const double m_u = 2.5 * (1.0 + law_.tan_phi) * kn + 4.5 * kt, m_q = 5.0 * kt;
