@@ -621,14 +621,20 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
 
     // Iterations on the factorization of the last converged trial of this step, whose state a
     // repeated trial starts next to: a linear solve each, kept while each cuts the residual at
-    // least fourfold; else the trial starts again from its predicted start.
+    // least fourfold and moves no grain further than a pseudo-transient step may (a grain that
+    // was a rattler there has no stiffness but the regularization in that factorization); else
+    // the trial starts again from its predicted start.
     auto reused = [&]() {
+        const double max_move = opts.ptc_max_move * (n_ ? r_.mean() : 1.0);
         for (int k = 0; k < opts.reuse_iter; ++k) {
             if (rf < opts.tol && rs < opts.tol) return true;
             const double before = std::sqrt(merit + rs * rs);
             VecX d_u(ndof);
             Vec3 d_e;
             newton_step(stress_mask, d_u, d_e);
+            double move = 0.0;
+            for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+            if (move > max_move) break;
             du_ += d_u;
             e_ += d_e;
             evaluate(true);
