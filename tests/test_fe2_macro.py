@@ -134,10 +134,11 @@ def test_newton_stagnation_is_detected(tmp_path):
 
 
 class Lock(Jump):
-    """A jump of σ_xx by 2e-4 σ3 (a slip cascade) at ε_xx = ``threshold``, with memory: once
-    passed, the jump stays."""
+    """A jump of σ_xx by ``jump`` σ3 (a slip cascade; 2e-4) at ε_xx = ``threshold``, with memory:
+    once passed, the jump stays."""
 
     threshold = math.inf
+    jump = 2e-4
 
     def __init__(self, point):
         super().__init__(point)
@@ -149,7 +150,7 @@ class Lock(Jump):
 
     def response(self, strain):
         stress, tangent = HyperbolicElastic.response(self, strain)
-        return stress + (2e-4 * S3 if self._locked else 0.0) * np.array([1.0, 0.0, 0.0]), tangent
+        return stress + (self.jump * S3 if self._locked else 0.0) * np.array([1.0, 0.0, 0.0]), tangent
 
     def commit(self):
         super().commit()
@@ -182,6 +183,34 @@ def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
     w = read_curve(str(tmp_path / "workers" / "curve.csv"))
     for name in ("sxx", "syy", "ev", "iterations"):
         np.testing.assert_array_equal(w[name], c[name])  # the same when the points live in workers
+
+
+class BigLock(Lock):
+    """Lock with a jump of 5e-3 σ3: Newton stalls at a residual of 2.8e-3, above FOLLOW_TOL."""
+
+    jump = 5e-3
+
+
+def test_points_follow_from_a_higher_floor_at_the_smallest_sub_step(tmp_path):
+    """A cascade whose residual floor (2.8e-3) lies above follow_tol (1e-3): the run stops
+    without last_follow_tol; with it (1e-2) the points follow at the smallest sub-step only, and
+    every step converges to 1e-6 at lateral equilibrium."""
+    from yade_fe2.curves import read_curve
+
+    kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
+              plots=False, save_cells="none")
+    run_biaxial(str(tmp_path / "smooth"), factory=BigLock, **kw)
+    BigLock.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
+    try:
+        with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton stagnates"):
+            run_biaxial(str(tmp_path / "stop"), factory=BigLock, last_follow_tol=None, **kw)
+        out = run_biaxial(str(tmp_path / "last"), factory=BigLock, **kw)
+    finally:
+        BigLock.threshold = math.inf
+    assert out["last_followed_steps"] == out["followed_steps"] >= 1 and out["cutbacks"] >= 1
+    c = read_curve(str(tmp_path / "last" / "curve.csv"))
+    assert np.all(c["residual"][1:] <= 1e-6)
+    np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
 
 
 def test_point_sets_roll_back_to_their_snapshot():

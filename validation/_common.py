@@ -295,10 +295,12 @@ def fe2_biaxial_run(out, factory, **kw):
 
 def fe2_followed_steps(out):
     """(Sub-)steps of the FE² run in ``out`` (to its last checkpoint) that converged with the cells
-    following the Newton iterates (:class:`yade_fe2.fe2.model.Solver`)."""
+    following the Newton iterates (:class:`yade_fe2.fe2.model.Solver`), and how many of them
+    followed at the smallest sub-step, from up to ``last_follow_tol``: ``(all, last)``."""
     from yade_fe2.fe2.checkpoint import load_checkpoint
 
-    return int(load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"].get("followed_steps", 0))
+    s = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
+    return int(s.get("followed_steps", 0)), int(s.get("last_followed_steps", 0))
 
 
 def plot_fe2_curves(curves, path):

@@ -50,7 +50,7 @@ def main(argv=None):
                          "the iterates (run_biaxial's follow_tol; default: the solver's FOLLOW_TOL, 0: never); "
                          "another value puts the results in a folder suffixed _follow<tol>")
     args = ap.parse_args(argv)
-    from yade_fe2.fe2.model import FOLLOW_TOL
+    from yade_fe2.fe2.model import FOLLOW_TOL, LAST_FOLLOW_TOL
 
     follow = FOLLOW_TOL if args.follow_tol is None else args.follow_tol or None
     q = args.quick
@@ -88,7 +88,8 @@ def main(argv=None):
                    "peak_before_end": k < len(curve["q"]) - 1, "steps_done": len(curve["q"]) - 1,
                    "newton_iterations": int(np.sum(curve["iterations"])), "wall_time": float(curve["wall_time"][-1]),
                    "loose_steps": int(np.sum(np.asarray(curve["residual"])[1:] > 1e-6)),
-                   "followed_steps": C.fe2_followed_steps(out), "failure": failure}
+                   "failure": failure}
+        summary["followed_steps"], summary["last_followed_steps"] = C.fe2_followed_steps(out)
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -131,14 +132,15 @@ def main(argv=None):
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}",
-             r["summary"]["followed_steps"]]
+             f"{r['summary']['followed_steps']} ({r['summary']['last_followed_steps']})"]
             + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
              f"{mesh} Q4 mesh, rough platens, one {grains}-grain GEM cell (seed 1, packed at σ3) copied to every Gauss "
              f"point, φ = {args.friction:g}°, {100 * strain:g} % axial strain in {steps} steps, cells to 1e-8, macro residual 1e-6 "
-             + (f"(where Newton stalls at or below {follow:g}, the cells follow its iterates: the 'followed steps' column)"
-                if follow else "(the cells never follow the Newton iterates)")
+             + (f"(where Newton stalls at or below {follow:g}, or {max(follow, LAST_FOLLOW_TOL):g} at the smallest "
+                "sub-step, the cells follow its iterates: the 'followed steps' column, attempts rolled back included, in "
+                "brackets those at the smallest sub-step)" if follow else "(the cells never follow the Newton iterates)")
              + ("" if args.accept_tol is None else f" (a stalled iterate accepted at <= {args.accept_tol:g}: "
                 "the 'loose steps' column)") + ", "
              f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "

@@ -48,6 +48,9 @@ def add_parser(sub):
                    help="where Newton stalls at a residual of at most this, the cells follow the iterates "
                         "(committed after each) until Newton converges (default: the solver's, "
                         "yade_fe2.fe2.model.FOLLOW_TOL; 0 turns it off)")
+    g.add_argument("--last-follow-tol", type=float, default=None,
+                   help="the same limit at the smallest sub-step, where a stall would stop the run (default: "
+                        "the solver's, yade_fe2.fe2.model.LAST_FOLLOW_TOL; 0: --follow-tol there too)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
@@ -117,6 +120,7 @@ def run(args):
             max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,
             accept_tol=args.accept_tol,
             **({} if args.follow_tol is None else {"follow_tol": args.follow_tol or None}),
+            **({} if args.last_follow_tol is None else {"last_follow_tol": args.last_follow_tol or None}),
         )
     finally:
         close()

@@ -32,7 +32,7 @@ from ..curves import CurveWriter, derived
 from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import ELEMENTS, FOLLOW_TOL, Model
+from .model import ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, Model
 from .output import CellSnapshots, Hdf5Results, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
@@ -319,7 +319,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
-                follow_tol=FOLLOW_TOL,
+                follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -345,10 +345,12 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         Gauss points whose committed cell is saved after every step.
     vtk, hdf5, plots, plot_every
         Output switches; PNGs every ``plot_every`` steps (default steps/10) and at the end.
-    tol, max_iter, max_cutbacks, accept_tol, follow_tol
+    tol, max_iter, max_cutbacks, accept_tol, follow_tol, last_follow_tol
         Newton tolerance, iterations and cutbacks (:class:`~yade_fe2.fe2.model.Solver`);
-        where Newton stalls at a residual of at most ``follow_tol`` (None: never), the cells
-        follow the iterates to convergence (steps counted as ``followed_steps``);
+        where Newton stalls at a residual of at most ``follow_tol`` (None: never; at the
+        smallest sub-step ``last_follow_tol``), the cells follow the iterates to convergence
+        (steps counted as ``followed_steps``, those at the smallest sub-step also as
+        ``last_followed_steps``);
         ``accept_tol`` (off by default) accepts a stalled iterate whose residual is at most it;
         such steps keep that residual in ``curve.csv`` and are counted as ``loose_steps``.
 
@@ -391,6 +393,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
               "max_cutbacks": max_cutbacks, "follow_tol": follow_tol, "model": model.describe()}
     if accept_tol is not None:
         config["accept_tol"] = accept_tol
+    if last_follow_tol != LAST_FOLLOW_TOL:
+        # only then: a run stopped before this limit existed resumes as if it had had it (see Solver)
+        config["last_follow_tol"] = last_follow_tol
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
 
     def observers(points):
@@ -411,7 +416,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
                          resume=resume, config=config, observers=observers, tol=tol,
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
-                         accept_tol=accept_tol, follow_tol=follow_tol)
+                         accept_tol=accept_tol, follow_tol=follow_tol,
+                         last_follow_tol=last_follow_tol)
     if solver is None:
         return None
     rows = curve.rows
@@ -429,6 +435,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
         "loose_steps": solver.loose_steps,
         "followed_steps": solver.followed_steps,
+        "last_followed_steps": solver.last_followed_steps,
         "points": model.n_points,
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),

@@ -24,13 +24,16 @@ from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS
 
 from ..errors import ConvergenceError, InputError
 
-__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL"]
+__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
 #: default largest residual of a stalled Newton iterate from which the points follow the
 #: iterates (:class:`Solver`)
 FOLLOW_TOL = 1e-3
+#: default limit that replaces FOLLOW_TOL at the smallest sub-step, where a stall would stop the
+#: run (:class:`Solver`)
+LAST_FOLLOW_TOL = 1e-2
 
 #: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
 ELEMENTS = {
@@ -298,7 +301,15 @@ class Solver:
     cells' history then includes the few last Newton corrections of the step as part of its
     load path. Their laws are kept (``points.snapshot``) when the following begins, and
     restored if it fails within ``max_iter`` iterations (then the step is cut back as usual).
-    Such (sub-)steps are counted in :attr:`followed_steps`.
+    Such (sub-)steps are counted in :attr:`followed_steps` (attempts that failed and were
+    rolled back included). At the smallest sub-step (after
+    ``max_cutbacks`` halvings), where a stall would stop the run, the limit is
+    ``last_follow_tol`` instead (if larger): past the peak the residual floor of a cascade grows
+    with localisation (2e-3–3e-2 on the 4 × 8 runs with 200-grain cells), and every step still
+    ends in equilibrium to ``tol``. A step that converged before this rule converges the same
+    way with it (the rule acts only where the run would have stopped), so a run stopped by an
+    earlier version resumes as if it had run with it. Such sub-steps are also counted in
+    :attr:`last_followed_steps` and logged as warnings.
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
@@ -328,6 +339,8 @@ class Solver:
     follow_tol : float, optional
         Largest residual of the stalled iterate (or of the best one, solved again) from which the
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
+    last_follow_tol : float, optional
+        The same limit at the smallest sub-step (default 1e-2; None: ``follow_tol`` there too).
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -340,7 +353,7 @@ class Solver:
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
-                 accept_tol=None, follow_tol=FOLLOW_TOL):
+                 accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -361,7 +374,11 @@ class Solver:
         if follow_tol is not None and not (tol <= follow_tol < 1):
             raise InputError(f"follow_tol must be in [tol, 1) = [{tol!r}, 1) or None, got {follow_tol!r}")
         self.follow_tol = None if follow_tol is None else float(follow_tol)
+        if last_follow_tol is not None and not (tol <= last_follow_tol < 1):
+            raise InputError(f"last_follow_tol must be in [tol, 1) = [{tol!r}, 1) or None, got {last_follow_tol!r}")
+        self.last_follow_tol = None if last_follow_tol is None else float(last_follow_tol)
         self.followed_steps = 0
+        self.last_followed_steps = 0
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -404,6 +421,7 @@ class Solver:
             "records": [self._summary(r) for r in self.records],
             "loose_steps": self.loose_steps,
             "followed_steps": self.followed_steps,
+            "last_followed_steps": self.last_followed_steps,
         }
 
     def _restore(self, s):
@@ -412,6 +430,7 @@ class Solver:
         self.wall_base = s["wall_time"]
         self.loose_steps = s.get("loose_steps", 0)
         self.followed_steps = s.get("followed_steps", 0)
+        self.last_followed_steps = s.get("last_followed_steps", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -471,6 +490,9 @@ class Solver:
         best = (math.inf, None)  # lowest residual of the iterates from the committed state
         base = self.u            # the displacement at which the points are committed
         following = None         # index in `residuals` where the points began to follow
+        follow_tol, last = self.follow_tol, False
+        if follow_tol is not None and self.level >= self.max_cutbacks and (self.last_follow_tol or 0) > follow_tol:
+            follow_tol, last = self.last_follow_tol, True
 
         def evaluate(u):
             stress, tangent = self.points.trial(m.strain(u - base))
@@ -526,17 +548,19 @@ class Solver:
                 u = newton_update(tangent, fint)
                 iterations += 1
                 continue
-            if following is None and self.follow_tol is not None and res > self.follow_tol >= best[0]:
+            if following is None and follow_tol is not None and res > follow_tol >= best[0]:
                 stress, tangent, fint, res = again_at_best()
                 if res <= self.tol:
                     return u, stress, tangent, fint, fext, iterations, residuals
-            if following is None and self.follow_tol is not None and res <= self.follow_tol:
-                log.info("step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e",
-                         self.step + 1, lam, stall, res)
+            if following is None and follow_tol is not None and res <= follow_tol:
+                (log.warning if last else log.info)(
+                    "step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e%s", self.step + 1,
+                    lam, stall, res, " (smallest sub-step: last_follow_tol)" if last else "")
                 self.points.snapshot()
                 self.points.commit()
                 base, following = u, len(residuals) - 1
                 self.followed_steps += 1
+                self.last_followed_steps += int(last)
                 u = newton_update(tangent, fint)
                 iterations += 1
                 continue
