@@ -174,12 +174,13 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The studies ran on the solver of 2365ba8 (KLU factorization, exact rotation
-  steps of grains whose contacts all slide, explicit FIRE relaxation before the continuation),
-  built privately under validation/work/. No test failed or reached the 120 s cap. The
-  particle-count study took 102 s for its 30 tests (422 s on ae681b3, the previous report).
-  Against that report the cell-level figures moved by at most 0.3 points of CoV (the
-  equilibria the solver finds after slip events differ slightly).
+- **Solver.** The studies ran on the solver of b373b91 (GEM build 5e2adbdccf: KLU factorization
+  shared by the trials of a step, FIRE relaxation at time steps up to 2 before the
+  continuation, a dissipative relaxation for collapses), built privately under
+  validation/work/. No test failed or reached the 120 s cap. The particle-count study took
+  103 s for its 30 tests (107 s on the previous build). Against the previous report the
+  cell-level figures moved by at most 0.1 points of CoV (the tests end near the peak, before
+  most of the rearrangements where the relaxation's path matters).
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
@@ -201,24 +202,23 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this solver
-  (build key 18abc7e6ce for the `--accept-tol 1e-4` study: the same compiled core, gem.py's
-  docstrings changed).
+- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this build,
+  except the `--accept-tol` and `--follow-tol 1e-2` studies (older builds, as their headers say).
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
-    stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the runs stop after
-    2.75–3.25 % axial strain when the macro Newton stagnates: one Gauss point's cell has a
-    slip cascade in one iterate and not in the next (checked at 0.3 MPa: 1.3 kPa off its
-    linear prediction, the residual floor 2.5e-4 at any step size). With `--accept-tol 1e-3`
-    the 0.3 MPa run completes the 5 % (10 sub-steps accepted at 4e-5–9e-4); the 0.2 MPa run
-    then stops at a cell without equilibrium. With φ = 15° φ' = 26.6° (paper 27.2°), and the
-    0.3 MPa run completes the 5 %. The 4 × 8 studies take 7 and 8 min (11 and 27 before the
-    explicit relaxation).
-  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain (see
-    specimen_dem/table.md). Coarser FE² meshes overestimate the DEM peak. The DEM specimen
-    forms an X of bands; no FE² run forms a band.
+    stops, φ' = 31.8° (paper 32.3°) and c' = −0.025 MPa (paper 0.049). The 0.3 and 0.4 MPa
+    runs complete the 5 %; the 0.2 MPa run stops at 3.5 %, where the macro Newton diverges at
+    1/64 of a step from residuals of 2e-2–3.5e-2. Past the peak a Gauss point's cell has a
+    slip cascade in one iterate and not in the next; the cells then follow the iterates
+    (committed after each) from residuals up to 1e-3, or 1e-2 at the smallest sub-step. With
+    φ = 15° every run completes the 5 %: φ' = 26.6° (paper 27.2°).
+  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
+    9 % above it (see specimen_dem/table.md). Coarser FE² meshes overestimate the DEM peak
+    (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells, ours
-    is 9.1× (bench_fe2.py) and 9.9× (peer_study.py) faster, with its cells in equilibrium to
-    7e-9 against the peer's 0.14.
+    is 10.4× (bench_fe2.py) and 12.5× (peer_study.py) faster, with its cells in equilibrium to
+    7e-9 against the peer's 0.14; extrapolated to the peer's 512 cells, 9.4× (goal 20×).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 4.8 s, 4.8× the DEM curve of
+    the same pre-peak accuracy (goal: 10× faster).
 
 """
 
