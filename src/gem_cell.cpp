@@ -303,7 +303,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // A repeated trial of the step (a macro Newton iteration of FE²) starts from the last one.
     const bool repeated = opts.predictor >= 1 && trial_valid_ && trial_predictor_.rows() == ndof &&
                           (de - e_).norm() <= 0.5 * de.norm();
-    const bool reuse = repeated && sf.converged && opts.reuse_iter > 0;
+    const bool near_factorization = repeated && sf.converged;  // that of a nearby state
+    const bool reuse = near_factorization && opts.reuse_iter > 0;
     sf.converged = false;
     if (repeated)
         du_ += trial_predictor_ * (de - e_);
@@ -376,12 +377,19 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         }
         pattern.setFromTriplets(zeros.begin(), zeros.end());
     };
-    auto factorize = [&](double shift) {
+    auto assemble = [&](double shift) {
         update_pattern();
         A.setFromTriplets(trip_.begin(), trip_.end());
         K = A + pattern;
         for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + shift;
-        return lu.factorize(K);
+    };
+    // lu holds a factorization without a shift, of this solve or of a state near its start
+    bool factorized = near_factorization;
+    auto factorize = [&](double shift) {
+        assemble(shift);
+        const bool done = lu.factorize(K);
+        factorized = done && shift == 0.0;
+        return done;
     };
     MatX kinv_b;  // K^-1 B of the last newton_step
     // Condensed tangent Chat = Ce - Cs K^-1 B at the factorized state, and the Newton step for
@@ -651,6 +659,33 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         return false;
     };
 
+    // The condensed tangent at the converged state, K^-1 B by iterative refinement on the last
+    // factorization (Newton's last iterations, or the last converged trial of the step: a
+    // state near this one) instead of a factorization of its own; false (nothing changed) if
+    // the refinement does not reach the round-off of a direct solve within a few iterations,
+    // each cutting the residual at least fourfold.
+    auto tangent_by_refinement = [&]() {
+        if (!factorized) return false;
+        assemble(0.0);
+        MatX X = lu.solve(B_);
+        const double scale = B_.cwiseAbs().maxCoeff();
+        double before = std::numeric_limits<double>::infinity();
+        for (int it = 0; it <= 4; ++it) {
+            const MatX R = B_ - K * X;
+            const double r = R.cwiseAbs().maxCoeff();
+            if (r <= 1e-14 * scale) {
+                kinv_b = X;
+                tangent_ = Ce_ - Cs_ * X;
+                rep.refined_tangent = true;
+                return true;
+            }
+            if (!(r <= 0.25 * before)) return false;
+            before = r;
+            X += lu.solve(R);
+        }
+        return false;
+    };
+
     // The fast path.
     bool ok = (reuse && reused()) || newton(std::min(opts.max_iter, opts.newton_iter));
     if (!ok) {
@@ -723,12 +758,14 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
                 measure();
             }
         }
-        if (!factorize(0.0))
-            throw std::runtime_error("singular cell stiffness at the converged state");
+        if (!tangent_by_refinement()) {
+            if (!factorize(0.0))
+                throw std::runtime_error("singular cell stiffness at the converged state");
+            VecX tmp_u(ndof);
+            Vec3 tmp_e;
+            tangent_ = newton_step(no_mask, tmp_u, tmp_e);
+        }
         sf.converged = true;
-        VecX tmp_u(ndof);
-        Vec3 tmp_e;
-        tangent_ = newton_step(no_mask, tmp_u, tmp_e);
         // The fluctuations of those grains are not predicted either, nor the rotations of grains
         // whose contacts all slide (no rotational stiffness: K^-1 B spins them without bound;
         // their first iteration finds the rotation, see free_rotation_steps).

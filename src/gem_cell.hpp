@@ -107,6 +107,7 @@ struct SolveReport {
     int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
     int relaxation_steps = 0;    // explicit relaxation steps (not counted as iterations)
     int dissipative_steps = 0;   // of which dissipative ones (a collapse: see Cell::solve)
+    bool refined_tangent = false;  // the tangent by refinement on a nearby factorization
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;
     std::string message;
@@ -227,7 +228,8 @@ private:
     bool trial_valid_ = false;
     // The stiffness pattern and factorization of the solves of one step (from commit to
     // commit): the pattern holds every pair loaded in them, and after a converged solve the
-    // factorization is that of its final state. Not part of the state: a copy, a new step and
+    // factorization is that of its final state or of one next to it (Newton's last iterate, or
+    // the step's previous trial, on which the final tangent was refined). Not part of the state: a copy, a new step and
     // new pairs start without it, so results do not depend on which solves a process has made.
     struct StepFactorization {
         SparseLU lu;

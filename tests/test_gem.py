@@ -272,6 +272,29 @@ def test_repeated_trials_reuse_the_last_factorization(packed60):
     assert reuse.trial(de).reused_iterations == 0
 
 
+def test_tangent_by_refinement_equals_a_fresh_factorization(packed60):
+    """The converged state's tangent comes from iterative refinement on the factorization of
+    Newton's last iteration (or of the step's last trial) where that reaches round-off, instead
+    of a factorization of its own: it equals the tangent of a fresh factorization of the same
+    state (a copy, which holds no factorization) to round-off (measured: 3e-16 relative)."""
+    gem = GemCell(packed60, SolverOptions())
+    opts = gem.options.core()
+    de = np.array([1.5e-4, -1e-3, 0.0])
+    mask, target = [False] * 3, np.zeros(3)
+    core = gem._core
+    refined = 0
+    for e in (de, de * (1 + 1e-2), de * (1 + 1e-4)):
+        rep = core.solve(e, mask, target, opts)
+        assert rep.converged
+        fresh = core.copy()
+        again = fresh.solve(e, mask, target, opts)
+        assert again.converged and not again.refined_tangent
+        tangent = np.array(core.tangent)
+        np.testing.assert_allclose(tangent, fresh.tangent, rtol=0, atol=1e-12 * abs(tangent).max())
+        refined += rep.refined_tangent
+    assert refined >= 2
+
+
 def test_weakly_held_grains_do_not_spin(packed60):
     """Grains held by fewer than two contacts carry no force at equilibrium and their rotation
     is undetermined: the solver leaves it unchanged, and the cell stays in equilibrium (before
