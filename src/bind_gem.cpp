@@ -82,7 +82,8 @@ void bind_gem(py::module_& m) {
         .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol)
         .def_readwrite("path_steps", &gem::SolveOptions::path_steps)
         .def_readwrite("predictor", &gem::SolveOptions::predictor)
-        .def_readwrite("reuse_iter", &gem::SolveOptions::reuse_iter);
+        .def_readwrite("reuse_iter", &gem::SolveOptions::reuse_iter)
+        .def_readwrite("relax_first", &gem::SolveOptions::relax_first);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
         .def_readonly("converged", &gem::SolveReport::converged)
@@ -122,6 +123,7 @@ void bind_gem(py::module_& m) {
         .def_property_readonly("trial_bonded", &gem::Cell::trial_bonded)
         .def_property_readonly("unbalanced", &gem::Cell::unbalanced)
         .def_property("predictor", &gem::Cell::predictor, &gem::Cell::set_predictor)
+        .def_property("relax_first", &gem::Cell::relax_first, &gem::Cell::set_relax_first)
         .def_property_readonly("closing_bound", &gem::Cell::closing_bound)
         .def_property_readonly("hsize", &gem::Cell::hsize)
         .def_property_readonly("centres", &gem::Cell::centres)

@@ -686,8 +686,11 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         return false;
     };
 
-    // The fast path.
-    bool ok = (reuse && reused()) || newton(std::min(opts.max_iter, opts.newton_iter));
+    // The fast path (Newton from the predicted start, skipped where the last step's first solve
+    // had to relax: the relaxation restarts from that start, so a failed Newton attempt costs
+    // factorizations and changes nothing).
+    const bool skip_newton = !repeated && opts.relax_first && relax_first_ && opts.relax_steps > 0;
+    bool ok = (reuse && reused()) || (!skip_newton && newton(std::min(opts.max_iter, opts.newton_iter)));
     if (!ok) {
         // The relaxation and the continuation start again from Newton's starting point (the
         // predicted fluctuation, or the committed state): the damped path from there, not
@@ -785,6 +788,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     }
     rep.residual = rf;
     rep.stress_residual = rs;
+    if (!repeated) first_relaxed_ = rep.relaxation_steps >= kRelaxedSteps;
     trial_valid_ = ok;
     return rep;
 }
@@ -817,6 +821,7 @@ void Cell::commit() {
     e_.setZero();
     path_ref_ = false;
     predictor_ = trial_predictor_;
+    relax_first_ = first_relaxed_;
     trial_valid_ = false;
     step_lu_.reset();
 }

@@ -97,6 +97,8 @@ struct SolveOptions {
     int predictor = 2;          // Newton's start: 0 affine, 1 warm from the last converged
                                 // solve of the step, 2 also the committed dU/dE (Cell::solve)
     int reuse_iter = 4;         // iterations on the last converged solve's factorization (0: none)
+    bool relax_first = true;    // a step's first solve starts with the relaxation where the
+                                // last step's did relax (Cell::relax_first)
 };
 
 struct SolveReport {
@@ -156,6 +158,14 @@ public:
     // fluctuation predictor of a step. Part of the committed state (saved with it).
     const MatX& predictor() const { return predictor_; }
     void set_predictor(const MatX& p);
+    // Whether the committed step's first solve needed the explicit relaxation (at least
+    // kRelaxedSteps of its steps: Newton's first iterations failed, or, skipped, would
+    // likely have): then, with opts.relax_first, the next step's first solve skips them and
+    // starts with the relaxation, which restarts from Newton's start anyway. Part of the
+    // committed state (saved with it).
+    bool relax_first() const { return relax_first_; }
+    void set_relax_first(bool v) { relax_first_ = v; }
+    static constexpr int kRelaxedSteps = 30;
 
     // Committed state.
     const Mat2& hsize() const { return H_; }
@@ -226,6 +236,8 @@ private:
     MatX predictor_;        // committed dU/dE
     MatX trial_predictor_;  // dU/dE of the last converged solve
     bool trial_valid_ = false;
+    bool relax_first_ = false;    // see relax_first()
+    bool first_relaxed_ = false;  // the first solve of this step relaxed (kRelaxedSteps)
     // The stiffness pattern and factorization of the solves of one step (from commit to
     // commit): the pattern holds every pair loaded in them, and after a converged solve the
     // factorization is that of its final state or of one next to it (Newton's last iterate, or
