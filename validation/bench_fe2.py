@@ -13,8 +13,18 @@ full size is timed separately with an elastic law and added):
 
     step time(512 cells) ≈ macro time per step(8×16) + cell time per step(reduced) × 512 / points
 
+Those first steps are before the peak, where the cells are cheapest; the peer's cost per step
+does not change along the path (a fixed number of DEM steps per increment), ours grows past the
+peak (rearrangements, cut-back macro steps). The **whole path**, the peer's 100 steps to 10 %
+axial strain, is therefore measured too, on a 1 × 1 mesh (4 cells: smooth platens and identical
+cells make the deformation homogeneous, so every cell of any mesh follows the same path), and
+the extrapolated step time is scaled by its path factor (its mean step time over all steps
+against its first steps):
+
+    whole-path step time(512 cells) ≈ macro + cell time per step(reduced) × 512 / points × path factor
+
 Writes ``validation/results/bench_fe2.md`` / ``.json``; ``--quick`` runs a smaller reduced
-mesh and fewer steps.
+mesh and fewer steps (and the path to 2 % only).
 
 Where Debian's python3-escript is installed (``esys.escript`` importable with its
 ``run-escript3`` environment), the same run also **measures** the peer on the reduced problem:
@@ -38,21 +48,41 @@ PEER_STEP_TIME = 92.0  # s per load step, biaxialSmooth on 2 processes here (pee
 PEER_POINTS, PEER_GRAINS, PEER_STEPS = 512, 400, 100
 
 
+def mesh_elements(mesh):
+    nx, ny = (int(v) for v in mesh.split("x"))
+    return nx * ny
+
+
 def run(out, law, mesh, steps, grains, workers, smooth=True):
+    """One smooth-platen biaxial run; a run that stops (ConvergenceError) is returned with the
+    steps it did and the reason (``stopped``)."""
     from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
 
     if os.path.isdir(out):
         shutil.rmtree(out)
     factory = GemFactory(1e5, grains=grains, seed=1) if law == "gem" else None
-    t0 = time.perf_counter()
-    summary = run_biaxial(out, law=law, factory=factory, sigma3=1e5, axial_strain=1e-3 * steps,
-                          steps=steps, mesh=mesh, element="q4", smooth=smooth, tol=1e-6,
-                          mode="processes" if workers > 1 else "serial", workers=workers,
-                          vtk=False, hdf5=False, plots=False, save_cells="none")
     from yade_fe2.curves import read_curve
+    from yade_fe2.errors import ConvergenceError
+    from yade_fe2.fe2.checkpoint import load_checkpoint
 
+    t0 = time.perf_counter()
+    try:
+        summary = run_biaxial(out, law=law, factory=factory, sigma3=1e5, axial_strain=1e-3 * steps,
+                              steps=steps, mesh=mesh, element="q4", smooth=smooth, tol=1e-6,
+                              mode="processes" if workers > 1 else "serial", workers=workers,
+                              vtk=False, hdf5=False, plots=False, save_cells="none")
+    except ConvergenceError as exc:  # a result of the benchmark: reported with the steps done
+        C.log(f"  stopped: {exc}")
+        solver = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
+        summary = {"stopped": str(exc), "points": 4 * mesh_elements(mesh),
+                   "cutbacks": int(sum(r["cutbacks"] for r in solver["records"])),
+                   "followed_steps": solver.get("followed_steps", 0)}
     curve = read_curve(os.path.join(out, "curve.csv"))
+    if "stopped" in summary:
+        k = int(curve["q"].argmax())
+        summary.update(peak_deviator=float(curve["q"][k]), axial_strain_at_peak=float(-curve["eyy"][k]))
+    summary["steps_done"] = len(curve["q"]) - 1
     wall = curve["wall_time"]
     summary["total_time"] = time.perf_counter() - t0
     summary["setup_time"] = summary["total_time"] - float(wall[-1])  # before the solver's clock starts
@@ -87,7 +117,7 @@ def reduced_peer(mesh, steps, workers, skip=False):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="reduced mesh 1x2, 3 steps")
+    ap.add_argument("--quick", action="store_true", help="reduced mesh 1x2, 3 steps; the path to 2 %% only")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-peer", action="store_true", help="skip the measured peer run on the reduced problem")
     args = ap.parse_args(argv)
@@ -100,6 +130,13 @@ def main(argv=None):
     C.log(f"GEM cells: {mesh} Q4, {PEER_GRAINS}-grain cells, {steps} steps, {args.workers} workers")
     gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers)
 
+    path_steps = 20 if args.quick else PEER_STEPS
+    C.log(f"whole path: 1x1 Q4, {PEER_GRAINS}-grain cells, {path_steps} steps, {args.workers} workers")
+    path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers)
+    path_times = path["step_times"]
+    done = path["steps_done"]
+    path_factor = (sum(path_times) / done) / (sum(path_times[:steps]) / steps)
+
     macro_step = sum(macro["step_times"]) / steps
     gem_step = sum(gem["step_times"]) / steps
     points = gem["points"]
@@ -107,12 +144,21 @@ def main(argv=None):
     per_solve = sum(gem["step_times"]) * args.workers / solves
     full_step = macro_step + gem_step * PEER_POINTS / points
     ratio = PEER_STEP_TIME / full_step
+    whole_step = macro_step + gem_step * PEER_POINTS / points * path_factor
+    whole_ratio = PEER_STEP_TIME / whole_step
+    slow = sorted(range(done), key=lambda k: -path_times[k])[:5]
     res = {"mesh": mesh, "points": points, "steps": steps, "workers": args.workers,
            "macro_step_time_8x16": macro_step, "gem_step_time": gem_step,
            "gem_iterations_per_step": gem["iterations_per_step"], "cell_solves": solves,
            "time_per_cell_solve": per_solve, "setup_time": gem["setup_time"],
            "extrapolated_step_time_512": full_step, "extrapolated_total_100_steps": full_step * PEER_STEPS,
            "peer_step_time": PEER_STEP_TIME, "speedup": ratio, "load_average": load,
+           "path": {"mesh": "1x1", "points": path["points"], "steps": path_steps, "steps_done": done,
+                    "stopped": path.get("stopped"), "step_times": path_times,
+                    "iterations_per_step": path["iterations_per_step"], "cutbacks": path["cutbacks"],
+                    "followed_steps": path["followed_steps"], "peak_deviator": path["peak_deviator"],
+                    "axial_strain_at_peak": path["axial_strain_at_peak"], "factor": path_factor},
+           "extrapolated_step_time_512_whole_path": whole_step, "speedup_whole_path": whole_ratio,
            "build": C.solver_key()}
     lines = [f"# FE² benchmark{' (quick)' if args.quick else ''}: the peer's biaxialSmooth size", "",
              f"{time.strftime('%Y-%m-%d %H:%M')}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
@@ -129,10 +175,26 @@ def main(argv=None):
                  ["extrapolated step, 512 cells", f"{full_step:.1f} s"],
                  ["extrapolated 100 steps", f"{full_step * PEER_STEPS / 60:.1f} min"],
                  ["peer (FEMxDEM biaxialSmooth, 2 processes, measured here)", f"{PEER_STEP_TIME:.0f} s per step"],
-                 ["speed-up over the peer", f"{ratio:.1f}x (goal 20x)"],
+                 [f"speed-up over the peer, first {steps} steps (before the peak)", f"{ratio:.1f}x (goal 20x)"],
+                 [f"whole path: 1x1 Q4 = {path['points']} cells, {path_steps} steps to {path_steps / 10:g} % "
+                  f"(peak at {100 * path['axial_strain_at_peak']:.2f} %)",
+                  f"{done} steps done{' (stopped, see below)' if done < path_steps else ''} in "
+                  f"{sum(path_times):.0f} s; mean step {sum(path_times) / done:.2f} s, first {steps} "
+                  f"{sum(path_times[:steps]) / steps:.2f} s"],
+                 ["whole path: Newton iterations, cut-backs, followed steps",
+                  f"{sum(path['iterations_per_step'])} ({sum(path['iterations_per_step']) / done:.1f} per step), "
+                  f"{path['cutbacks']}, {path['followed_steps']}"],
+                 ["whole path: slowest steps", ", ".join(f"{k + 1}: {path_times[k]:.1f} s" for k in slow)],
+                 ["path factor (mean step over the first steps)", f"{path_factor:.1f}"],
+                 ["extrapolated step over the whole path, 512 cells", f"{whole_step:.0f} s"],
+                 ["**speed-up over the peer, whole path**", f"**{whole_ratio:.2f}x** (goal 20x)"],
              ]), "",
              "The peer's cells are not in equilibrium when read and its Newton test is 1e-2 on "
              "displacements; ours are in static equilibrium to 1e-8 at every iteration.", ""]
+    if path.get("stopped"):
+        lines += [f"The whole-path run stopped after {done} of {path_steps} steps: {path['stopped']} "
+                  "Its path factor is that of the steps done (the steps it did not do are past the peak, "
+                  "where steps cost the most, so the whole-path figures are optimistic).", ""]
     peer = reduced_peer(mesh, steps, args.workers, skip=args.no_peer)
     res["peer_reduced"] = peer
     if peer.get("ratio") is not None:
