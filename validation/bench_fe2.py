@@ -135,6 +135,7 @@ def main(argv=None):
     path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers)
     path_times = path["step_times"]
     done = path["steps_done"]
+    whole = "whole path" if path_steps == PEER_STEPS else f"path to {path_steps / 10:g} %"
     path_factor = (sum(path_times) / done) / (sum(path_times[:steps]) / steps)
 
     macro_step = sum(macro["step_times"]) / steps
@@ -176,23 +177,23 @@ def main(argv=None):
                  ["extrapolated 100 steps", f"{full_step * PEER_STEPS / 60:.1f} min"],
                  ["peer (FEMxDEM biaxialSmooth, 2 processes, measured here)", f"{PEER_STEP_TIME:.0f} s per step"],
                  [f"speed-up over the peer, first {steps} steps (before the peak)", f"{ratio:.1f}x (goal 20x)"],
-                 [f"whole path: 1x1 Q4 = {path['points']} cells, {path_steps} steps to {path_steps / 10:g} % "
+                 [f"{whole}: 1x1 Q4 = {path['points']} cells, {path_steps} steps to {path_steps / 10:g} % "
                   f"(peak at {100 * path['axial_strain_at_peak']:.2f} %)",
                   f"{done} steps done{' (stopped, see below)' if done < path_steps else ''} in "
                   f"{sum(path_times):.0f} s; mean step {sum(path_times) / done:.2f} s, first {steps} "
                   f"{sum(path_times[:steps]) / steps:.2f} s"],
-                 ["whole path: Newton iterations, cut-backs, followed steps",
+                 [f"{whole}: Newton iterations, cut-backs, followed steps",
                   f"{sum(path['iterations_per_step'])} ({sum(path['iterations_per_step']) / done:.1f} per step), "
                   f"{path['cutbacks']}, {path['followed_steps']}"],
-                 ["whole path: slowest steps", ", ".join(f"{k + 1}: {path_times[k]:.1f} s" for k in slow)],
+                 [f"{whole}: slowest steps", ", ".join(f"{k + 1}: {path_times[k]:.1f} s" for k in slow)],
                  ["path factor (mean step over the first steps)", f"{path_factor:.1f}"],
-                 ["extrapolated step over the whole path, 512 cells", f"{whole_step:.0f} s"],
-                 ["**speed-up over the peer, whole path**", f"**{whole_ratio:.2f}x** (goal 20x)"],
+                 [f"extrapolated step over the {whole}, 512 cells", f"{whole_step:.0f} s"],
+                 [f"**speed-up over the peer, {whole}**", f"**{whole_ratio:.2f}x** (goal 20x)"],
              ]), "",
              "The peer's cells are not in equilibrium when read and its Newton test is 1e-2 on "
              "displacements; ours are in static equilibrium to 1e-8 at every iteration.", ""]
     if path.get("stopped"):
-        lines += [f"The whole-path run stopped after {done} of {path_steps} steps: {path['stopped']} "
+        lines += [f"The {whole} run stopped after {done} of {path_steps} steps: {path['stopped']} "
                   "Its path factor is that of the steps done (the steps it did not do are past the peak, "
                   "where steps cost the most, so the whole-path figures are optimistic).", ""]
     peer = reduced_peer(mesh, steps, args.workers, skip=args.no_peer)

@@ -174,13 +174,15 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The studies ran on the solver of b373b91 (GEM build 5e2adbdccf: KLU factorization
-  shared by the trials of a step, FIRE relaxation at time steps up to 2 before the
-  continuation, a dissipative relaxation for collapses), built privately under
-  validation/work/. No test failed or reached the 120 s cap. The particle-count study took
-  103 s for its 30 tests (107 s on the previous build). Against the previous report the
-  cell-level figures moved by at most 0.1 points of CoV (the tests end near the peak, before
-  most of the rearrangements where the relaxation's path matters).
+- **Solver.** The studies ran on the solver of a496def (GEM build fe27786b95: KLU factorization
+  shared by the trials of a step, the converged state's tangent by iterative refinement on the
+  last factorization, FIRE relaxation at time steps up to 2 before the continuation and first
+  where the last step's first trial relaxed, a dissipative relaxation for collapses), built
+  privately under validation/work/. No test failed or reached the 120 s cap. The particle-count
+  study took 316 s for its 30 tests on a machine shared with the FE² studies (103 s on the
+  previous build, alone). Against the previous report the cell-level figures moved by at most
+  0.1 points (the new solver gives the same equilibria where Newton's skipped iterations would
+  have failed, and the same tangents to round-off).
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
@@ -203,22 +205,30 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this build,
-  except the `--accept-tol` and `--follow-tol 1e-2` studies (older builds, as their headers say).
+  except the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison (older
+  builds, as their headers say), on a machine where the same DEM runs take 1.8× and the
+  peer's 1.22× longer than on the previous report's.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
-    stops, φ' = 31.8° (paper 32.3°) and c' = −0.025 MPa (paper 0.049). The 0.3 and 0.4 MPa
-    runs complete the 5 %; the 0.2 MPa run stops at 3.5 %, where the macro Newton diverges at
-    1/64 of a step from residuals of 2e-2–3.5e-2. Past the peak a Gauss point's cell has a
-    slip cascade in one iterate and not in the next; the cells then follow the iterates
-    (committed after each) from residuals up to 1e-3, or 1e-2 at the smallest sub-step. With
-    φ = 15° every run completes the 5 %: φ' = 26.6° (paper 27.2°).
+    stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are those of
+    the previous build to 0.3 %. The 0.3 and 0.4 MPa runs complete the 5 %; the 0.2 MPa run
+    stops at 3.5 %, where the macro Newton stagnates at 1/64 of a step on residuals of
+    1.6e-2–1.7e-2. Past the peak a Gauss point's cell has a slip cascade in one iterate and
+    not in the next; the cells then follow the iterates (committed after each) from residuals
+    up to 1e-3, or 1e-2 at the smallest sub-step. With φ = 15° every run completes the 5 %:
+    φ' = 26.7° (paper 27.2°). On the coarse 2 × 4 mesh with 100-grain cells all three runs now
+    complete the 5 % (φ' = 32.5°).
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
-    9 % above it (see specimen_dem/table.md). Coarser FE² meshes overestimate the DEM peak
-    (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band.
-  - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells, ours
-    is 10.4× (bench_fe2.py) and 12.5× (peer_study.py) faster, with its cells in equilibrium to
-    7e-9 against the peer's 0.14; extrapolated to the peer's 512 cells, 9.4× (goal 20×).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 4.8 s, 4.8× the DEM curve of
-    the same pre-peak accuracy (goal: 10× faster).
+    9 % above it (see specimen_dem/table.md, previous build). Coarser FE² meshes overestimate
+    the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band.
+  - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
+    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 14.8× (bench_fe2.py) and 15.8×
+    (peer_study.py) faster, with its cells in equilibrium to 7e-9 against the peer's 0.09.
+    Extrapolated to the peer's 512 cells: 6.4× over the first 5 steps, but **0.28× over the
+    peer's whole path (100 steps to 10 %)**: past the peak our step costs 22.6× its pre-peak
+    cost (a 1 × 1 run of the same cells, which stops at step 87), the peer's does not grow.
+    Goal 20×; the earlier report's 9.4× extrapolated the first 5 steps only.
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 3.6 s, 2.0× the DEM curve of
+    the same pre-peak accuracy (4.8× on the previous build; goal: 10× faster).
 
 """
 
