@@ -48,11 +48,6 @@ PEER_STEP_TIME = 92.0  # s per load step, biaxialSmooth on 2 processes here (pee
 PEER_POINTS, PEER_GRAINS, PEER_STEPS = 512, 400, 100
 
 
-def mesh_elements(mesh):
-    nx, ny = (int(v) for v in mesh.split("x"))
-    return nx * ny
-
-
 def run(out, law, mesh, steps, grains, workers, smooth=True):
     """One smooth-platen biaxial run; a run that stops (ConvergenceError) is returned with the
     steps it did and the reason (``stopped``)."""
@@ -74,10 +69,10 @@ def run(out, law, mesh, steps, grains, workers, smooth=True):
                               vtk=False, hdf5=False, plots=False, save_cells="none")
     except ConvergenceError as exc:  # a result of the benchmark: reported with the steps done
         C.log(f"  stopped: {exc}")
-        solver = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
-        summary = {"stopped": str(exc), "points": 4 * mesh_elements(mesh),
-                   "cutbacks": int(sum(r["cutbacks"] for r in solver["records"])),
-                   "followed_steps": solver.get("followed_steps", 0)}
+        saved = load_checkpoint(os.path.join(out, "checkpoint.pkl"))
+        summary = {"stopped": str(exc), "points": len(saved["points"]),
+                   "cutbacks": int(sum(r["cutbacks"] for r in saved["solver"]["records"])),
+                   "followed_steps": C.fe2_followed_steps(out)[0]}
     curve = read_curve(os.path.join(out, "curve.csv"))
     if "stopped" in summary:
         k = int(curve["q"].argmax())
