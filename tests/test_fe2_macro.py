@@ -193,8 +193,8 @@ class BigLock(Lock):
 
 def test_points_follow_from_a_higher_floor_at_the_smallest_sub_step(tmp_path):
     """A cascade whose residual floor (2.8e-3) lies above follow_tol (1e-3): the run stops
-    without last_follow_tol; with it (1e-2) the points follow at the smallest sub-step only, and
-    every step converges to 1e-6 at lateral equilibrium."""
+    without last_follow_tol; with it (the default, 3e-2) the points follow at the smallest
+    sub-step only, and every step converges to 1e-6 at lateral equilibrium."""
     from yade_fe2.curves import read_curve
 
     kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,

@@ -33,7 +33,7 @@ log = logging.getLogger("yade_fe2.fe2")
 FOLLOW_TOL = 1e-3
 #: default limit that replaces FOLLOW_TOL at the smallest sub-step, where a stall would stop the
 #: run (:class:`Solver`)
-LAST_FOLLOW_TOL = 1e-2
+LAST_FOLLOW_TOL = 3e-2
 
 #: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
 ELEMENTS = {
@@ -340,7 +340,7 @@ class Solver:
         Largest residual of the stalled iterate (or of the best one, solved again) from which the
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
-        The same limit at the smallest sub-step (default 1e-2; None: ``follow_tol`` there too).
+        The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
