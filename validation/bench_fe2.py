@@ -32,8 +32,11 @@ Where Debian's python3-escript is installed (``esys.escript`` importable with it
 steps, with the same worker count and the same 400-disk cell at every point (the peer's
 prepareRVE.py recipe with a constant kn, imported into ours), and the measured ratio of their
 wall times per step is printed beside the extrapolated one above (whose peer figure is the
-92 s/step of peers.md and whose cells are ours). ``--no-peer`` skips it; without escript it is
-skipped with a note.
+92 s/step of peers.md and whose cells are ours). Machines of this kind differ (the peer's reduced
+step has taken 5.6–15 s), so the peer's 512-cell step on *this* machine is also estimated from
+its measured reduced step times 512 / points (its cost is its cells': on the machine of the
+92 s, 16 × 5.56 s = 89 s), and both speed-ups are given against it too. ``--no-peer`` skips it;
+without escript it is skipped with a note.
 """
 import argparse
 import os
@@ -194,6 +197,12 @@ def main(argv=None):
     peer = reduced_peer(mesh, steps, args.workers, skip=args.no_peer)
     res["peer_reduced"] = peer
     if peer.get("ratio") is not None:
+        # The peer's cost is its cells' (a fixed number of DEM steps each): its full-size step on
+        # this machine is its reduced step times the points (on the machine of the 92 s, 16 x its
+        # 5.56 s reduced step gave 89 s).
+        peer_full = peer["peer_step_time"] * PEER_POINTS / peer["points"]
+        res.update(peer_step_time_512_here=peer_full, speedup_here=peer_full / full_step,
+                   speedup_whole_path_here=peer_full / whole_step)
         lines += [f"Measured in this run on the reduced problem ({peer['mesh']} = {peer['points']} cells of the peer's "
                   f"{peer['grains']}-disk RVE (prepareRVE.py recipe, constant kn) in both codes, {steps} steps, "
                   f"{args.workers} processes each; `validation/peer_study.py`):", "",
@@ -202,6 +211,10 @@ def main(argv=None):
                       ["ours on the same cells, wall time per step", f"{peer['ours_step_time']:.2f} s"],
                       ["**measured ratio peer / ours (same reduced problem)**", f"**{peer['ratio']:.2f}x**"],
                       ["extrapolated ratio above (512 cells, our cells, peer 92 s/step)", f"{ratio:.2f}x"],
+                      [f"peer at 512 cells on this machine (its reduced step x {PEER_POINTS}/{peer['points']})",
+                       f"{peer_full:.0f} s per step"],
+                      [f"**speed-up over the peer on this machine: first {steps} steps / {whole}**",
+                       f"**{res['speedup_here']:.2f}x / {res['speedup_whole_path_here']:.2f}x** (goal 20x)"],
                       ["peer's Newton iterations per step", " ".join(map(str, peer["peer_iterations"]))],
                       ["ours, Newton iterations per step (same cells)", " ".join(map(str, peer["ours_iterations"]))],
                       ["peer's cells: max relative unbalanced force when read", f"{peer['peer_cells_rel_unbalanced_max']:.2g}"],
