@@ -106,6 +106,35 @@ def test_too_small_for_collider(monkeypatch):
         packing.pack_cell(10, dmin=0.1e-3, dmax=0.6e-3, seed=3)
 
 
+def _overlap_free(cell):
+    d = cell.centres[:, None, :] - cell.centres[None, :, :]
+    d -= cell.hsize[0, 0] * np.round(d / cell.hsize[0, 0])
+    gap = np.sqrt((d**2).sum(-1)) - (cell.radii[:, None] + cell.radii[None, :])
+    np.fill_diagonal(gap, np.inf)
+    return gap.min() > 0
+
+
+def test_loose_start_places_largest_first_where_the_drawn_order_jams():
+    """Seed 20 leaves a late large disk of 50 no room in the drawn order (as do 9 of the 128
+    cells of a heterogeneous 4 x 8 run of 50-grain cells); the fallback places the same radii
+    largest first, overlap-free, while a seed that places in the drawn order keeps it."""
+    import math
+
+    for seed, jams in ((20, True), (1, False)):
+        rng = np.random.default_rng(seed)
+        radii = 0.5 * rng.uniform(0.3e-3, 0.6e-3, 50)
+        side = math.sqrt(math.pi * float(np.sum(radii**2)) / 0.45)
+        drawn = packing._place(radii, side, rng)
+        assert (drawn is None) == jams
+        cell = packing.initial_cell(50, 0.3e-3, 0.6e-3, seed, Material())
+        np.testing.assert_array_equal(cell.radii, radii)
+        assert _overlap_free(cell)
+        if not jams:
+            np.testing.assert_array_equal(cell.centres, drawn)
+    with pytest.raises(InputError, match="lower phi0"):
+        packing.initial_cell(50, 0.3e-3, 0.6e-3, 20, Material(), phi0=0.7)
+
+
 def test_cohesion_bonds_packed_contacts():
     cell = packing.pack_cell(20, seed=2, material=Material(cohesion=0.1))
     assert cell.contacts.bonded.all() and cell.material.cohesion == 0.1

@@ -84,7 +84,8 @@ def validate_pack_inputs(n, dmin, dmax, material, p0, *, phi0=0.45, packing_fric
 
 
 def _place(radii, side, rng, max_tries=20000):
-    """Random sequential placement of disks without overlap in a periodic square of ``side``."""
+    """Random sequential placement of disks without overlap in a periodic square of ``side``, in
+    the order given; None if a disk finds no room in ``max_tries`` draws."""
     n = len(radii)
     xy = np.zeros((n, 2))
     for k in range(n):
@@ -97,9 +98,7 @@ def _place(radii, side, rng, max_tries=20000):
             if np.all(np.einsum("ij,ij->i", d, d) > (radii[:k] + radii[k]) ** 2):
                 break
         else:
-            raise InputError(
-                f"could not place grain {k} without overlap at the initial solid fraction; lower phi0"
-            )
+            return None
         xy[k] = p
     return xy
 
@@ -120,11 +119,23 @@ def _check_final_size(loose, dense_void_ratio=0.12):
 
 def initial_cell(n, dmin, dmax, seed, material, phi0=0.45):
     """The loose starting cell: ``n`` disks, diameters uniform in ``[dmin, dmax]``, no overlap,
-    solid fraction ``phi0`` in a square periodic cell (grains in the order drawn)."""
+    solid fraction ``phi0`` in a square periodic cell (grains in the order drawn).
+
+    The disks are placed in the order drawn; where that leaves a late large disk no room (about
+    2 % of 50-grain seeds at phi0 = 0.45), they are placed again from the same generator
+    largest first, which fills the square more evenly (each disk keeps its drawn radius)."""
     rng = np.random.default_rng(seed)
     radii = 0.5 * rng.uniform(dmin, dmax, n)
     side = math.sqrt(math.pi * float(np.sum(radii**2)) / phi0)
     xy = _place(radii, side, rng)
+    if xy is None:
+        order = np.argsort(-radii, kind="stable")
+        placed = _place(radii[order], side, rng)
+        if placed is None:
+            raise InputError(f"could not place {n} disks without overlap at the initial solid fraction "
+                             f"phi0 = {phi0:g} (seed {seed}); lower phi0")
+        xy = np.empty_like(placed)
+        xy[order] = placed
     return Cell(hsize=np.eye(2) * side, centres=xy, radii=radii, material=material)
 
 
