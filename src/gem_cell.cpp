@@ -385,8 +385,10 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     };
     // lu holds a factorization without a shift, of this solve or of a state near its start
     bool factorized = near_factorization;
+    bool assembled = false;  // K is that of the current state, without a shift
     auto factorize = [&](double shift) {
-        assemble(shift);
+        if (!(assembled && shift == 0.0)) assemble(shift);
+        assembled = false;
         const bool done = lu.factorize(K);
         factorized = done && shift == 0.0;
         return done;
@@ -550,11 +552,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // (against 1, the 200-grain biaxial of validation/gem_vs_dem.py took 4.0, 2.6, 3.0 s against
     // 4.4, 3.2, 3.6 s, with the same agreement with DEM before the peak), except on a
     // dissipative path, which keeps 1 to follow its DEM-like path more closely. A step costs
-    // one evaluation of the contact forces and no factorization. It takes the cell to near the next equilibrium (relative unbalanced force
-    // below `goal`), where Newton takes over. It stops early after max_steps, after
-    // `stall_steps` steps that did not halve the residual (a slow rearrangement, which the
-    // continuation crosses in fewer, implicit steps), or when grains move beyond the candidate
-    // margin (rep.needs_refresh). With `path`, the relaxation is dissipative: every step's
+    // one evaluation of the contact forces and no factorization. It takes the cell to near the
+    // next equilibrium (relative unbalanced force below `goal`), where Newton takes over. It
+    // stops early after max_steps, after `stall_steps` steps that did not halve the residual (a
+    // slow rearrangement, which the continuation crosses in fewer, implicit steps; 300: on the
+    // 200-grain biaxial to 10 %, seeds 1-4, 100, 1000 and 3000 took 1.37, 1.09 and 1.59 times
+    // as long), or when grains move beyond the candidate margin (rep.needs_refresh). With `path`, the relaxation is dissipative: every step's
     // tangential return mapping starts from the state before that step (set_path_reference), as
     // in DEM, instead of from the committed state, so sliding does work against friction along
     // the path and the cell settles (no stall stop then).
@@ -667,6 +670,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     auto tangent_by_refinement = [&]() {
         if (!factorized) return false;
         assemble(0.0);
+        assembled = true;  // for the factorization that replaces a failed refinement
         MatX X = lu.solve(B_);
         const double scale = B_.cwiseAbs().maxCoeff();
         double before = std::numeric_limits<double>::infinity();
