@@ -194,6 +194,9 @@ def main(argv=None):
     load = os.getloadavg()[0]
 
     cell = C.cached_cell(200, 1)
+    from yade_fe2.yadeenv import import_yade
+
+    import_yade()  # YADE's start-up (2 s) is neither code's: a cached cell would leave it to GEM's first refresh
     gem_res, log, prep, failure = gem_run(cell, axial_strain, steps, args.tol)
     gs = gem_res["summary"]
     it = np.array([s["iterations"] for s in log])

@@ -173,7 +173,7 @@ def main(argv=None):
                  ["macro layer alone, 8x16 Q4 (elastic law), per step", f"{macro_step:.3f} s"],
                  ["extrapolated step, 512 cells", f"{full_step:.1f} s"],
                  ["extrapolated 100 steps", f"{full_step * PEER_STEPS / 60:.1f} min"],
-                 ["peer (FEMxDEM biaxialSmooth, 2 processes, measured here)", f"{PEER_STEP_TIME:.0f} s per step"],
+                 ["peer (FEMxDEM biaxialSmooth, 2 processes; peers.md, on the machine of its measurement)", f"{PEER_STEP_TIME:.0f} s per step"],
                  [f"speed-up over the peer, first {steps} steps (before the peak)", f"{ratio:.1f}x (goal 20x)"],
                  [f"{whole}: 1x1 Q4 = {path['points']} cells, {path_steps} steps to {path_steps / 10:g} % "
                   f"(peak at {100 * path['axial_strain_at_peak']:.2f} %)",
