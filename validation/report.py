@@ -204,31 +204,34 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on this build,
-  except the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison (older
-  builds, as their headers say), on a machine where the same DEM runs take 1.8× and the
-  peer's 1.22× longer than on the previous report's.
+- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on build
+  fe27786b95 (the solver of these tables), except the `--accept-tol` and `--follow-tol 1e-2`
+  studies and the specimen comparison (older builds, as their headers say); bench_fe2.py and
+  bench_cell.py were rerun since, on a slower machine (an Intel Xeon at 2.0 GHz, where the
+  peer's reduced step takes 2.2× and GEM's 200-grain curve 2.7–3.3× as long).
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
     stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are those of
-    the previous build to 0.3 %. The 0.3 and 0.4 MPa runs complete the 5 %; the 0.2 MPa run
-    stops at 3.5 %, where the macro Newton stagnates at 1/64 of a step on residuals of
-    1.6e-2–1.7e-2. Past the peak a Gauss point's cell has a slip cascade in one iterate and
-    not in the next; the cells then follow the iterates (committed after each) from residuals
-    up to 1e-3, or 1e-2 at the smallest sub-step. With φ = 15° every run completes the 5 %:
-    φ' = 26.7° (paper 27.2°). On the coarse 2 × 4 mesh with 100-grain cells all three runs now
-    complete the 5 % (φ' = 32.5°).
+    the previous build to 0.3 %. The 0.3 and 0.4 MPa runs complete the 5 %; the 0.2 MPa run,
+    made when the follow limit at the smallest sub-step was 1e-2, stops at 3.5 %, where the
+    macro Newton stagnates at 1/64 of a step on residuals of 1.6e-2–1.7e-2. Past the peak a
+    Gauss point's cell has a slip cascade in one iterate and not in the next; the cells then
+    follow the iterates (committed after each) from residuals up to 1e-3, or, at the smallest
+    sub-step, 3e-2 now (with which that run completes the 5 % with the same peak, README).
+    With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse 2 × 4
+    mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.5°).
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
     9 % above it (see specimen_dem/table.md, previous build). Coarser FE² meshes overestimate
     the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 14.8× (bench_fe2.py) and 15.8×
-    (peer_study.py) faster, with its cells in equilibrium to 7e-9 against the peer's 0.09.
-    Extrapolated to the peer's 512 cells: 6.4× over the first 5 steps, but **0.28× over the
-    peer's whole path (100 steps to 10 %)**: past the peak our step costs 22.6× its pre-peak
-    cost (a 1 × 1 run of the same cells, which stops at step 87), the peer's does not grow.
-    Goal 20×; the earlier report's 9.4× extrapolated the first 5 steps only.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 3.6 s, 2.0× the DEM curve of
-    the same pre-peak accuracy (4.8× on the previous build; goal: 10× faster).
+    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 10.4× (bench_fe2.py, slower
+    machine; 14.8× on the previous one) and 15.8× (peer_study.py, previous machine) faster,
+    with its cells in equilibrium to 7e-9 against the peer's 0.09. Extrapolated to the peer's
+    512 cells, against the peer's step on the same machine (its reduced step × 16): 5.7× over
+    the first 5 steps, but **0.27× over the peer's whole path (100 steps to 10 %)**: past the
+    peak our step costs 20.8× its pre-peak cost (a 1 × 1 run of the same cells, which now
+    completes the 100 steps), the peer's does not grow. Goal 20×.
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.0× as long as the DEM curve
+    of the same pre-peak accuracy on either machine (goal: 10× faster).
 
 """
 
