@@ -6,9 +6,13 @@ homogeneous enough); after it, localisation of the softening cells makes the cur
 the mesh, as the paper's own limits (no regularisation) predict. A run that stops
 (``ConvergenceError``) keeps its converged steps and is reported. Resumable; writes
 ``validation/results/mesh_study[_quick]/`` (``table.md``, ``table.json``, ``curves.png`` and each
-mesh's ``gamma_max``).
+mesh's ``gamma_max``). Every run's band contrast (:func:`specimen_dem_study.band_angles` on its
+final γ_max field: 1 + the best straight strip's excess over its rows / the field mean; near 1
+no band, 3.71 for the DEM specimen) is tabulated. ``--heterogeneous`` puts a different random
+cell at every Gauss point instead (results in ``mesh_study_heterogeneous``): does the scatter of
+the cells alone localise the specimen?
 
-    /usr/bin/python3 validation/mesh_study.py [--quick]
+    /usr/bin/python3 validation/mesh_study.py [--quick] [--heterogeneous]
 """
 import argparse
 import os
@@ -28,27 +32,43 @@ def main(argv=None):
     ap.add_argument("--axial-strain", type=float, default=None, help="default 0.04")
     ap.add_argument("--steps", type=int, default=None, help="default 16")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--heterogeneous", action="store_true", help="a different random cell at every Gauss point")
     args = ap.parse_args(argv)
     q = args.quick
     meshes = (args.meshes or ("1x1,1x2" if q else "1x2,2x4,4x8")).split(",")
     grains = args.grains or (30 if q else 50)
     strain = args.axial_strain or (0.01 if q else 0.04)
     steps = args.steps or (4 if q else 16)
-    name = "mesh_study_quick" if q else "mesh_study"
+    name = ("mesh_study_quick" if q else "mesh_study") + ("_heterogeneous" if args.heterogeneous else "")
     work = os.path.join(C.WORK, f"{name}_{grains}_{strain:g}_{steps}")
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
 
     import numpy as np
 
+    from specimen_dem_study import band_angles
+
     from yade_fe2.fe2.biaxial import GemFactory
+
+    def band_contrast(out):
+        import h5py
+
+        with h5py.File(os.path.join(out, "results.h5"), "r") as f:
+            xy = f["points/coords"][:]
+            last = sorted(f["steps"].keys())[-1]
+            g = f["steps"][last]["gamma_max"][:]
+        xs = np.unique(np.round(xy[:, 0], 9))
+        if len(xs) < 2 or len(np.unique(np.round(xy[:, 1], 9))) < 2:
+            return float("nan")
+        a = band_angles(xy[:, 0], xy[:, 1], g, float(np.min(np.diff(xs))), min_frac=0.3)
+        return 1 + max(a["rising_score"], a["falling_score"]) / a["mean"]
 
     t0 = time.perf_counter()
     runs = {}
     for mesh in meshes:
         out = os.path.join(work, mesh)
         C.log(f"FE² biaxial on {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
-        curve, failure = C.fe2_biaxial_run(out, GemFactory(2e5, grains=grains, seed=1), sigma3=2e5, axial_strain=strain,
+        curve, failure = C.fe2_biaxial_run(out, GemFactory(2e5, grains=grains, seed=1, heterogeneous=args.heterogeneous), sigma3=2e5, axial_strain=strain,
                                            steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
                                            workers=args.workers, save_cells="none", vtk=False)
         runs[mesh] = {"curve": curve, "failure": failure, "out": out}
@@ -71,15 +91,19 @@ def main(argv=None):
         record[mesh] = {"peak_q": float(c["q"][k]), "at": float(-c["eyy"][k]), "steps_done": len(c["q"]) - 1,
                         "max_rel_diff_to_finest_before_peak": diff,
                         "max_rel_diff_to_finest_to_1pc": diff1, "failure": r["failure"],
-                        "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1])}
+                        "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1]),
+                        "band_contrast": band_contrast(r["out"])}
         rows.append([mesh, f"{c['q'][k] / 1e6:.4f}", f"{100 * -c['eyy'][k]:.2f}", f"{len(c['q']) - 1} / {steps}",
-                     f"{100 * diff1:.2f} %", f"{100 * diff:.2f} %", int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
-    lines = [f"# FE² mesh study{' (quick)' if q else ''}", "",
-             f"Rough platens, σ3 = 0.2 MPa, one {grains}-grain GEM cell (seed 1) at every Gauss point, "
-             f"{100 * strain:g} % in {steps} steps; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}; "
+                     f"{100 * diff1:.2f} %", f"{100 * diff:.2f} %", f"{record[mesh]['band_contrast']:.2f}",
+                     int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
+    lines = [f"# FE² mesh study{' (quick)' if q else ''}{', heterogeneous cells' if args.heterogeneous else ''}", "",
+             f"Rough platens, σ3 = 0.2 MPa, "
+             + (f"a different random {grains}-grain GEM cell (seeds from 1) at every Gauss point, " if args.heterogeneous
+                else f"one {grains}-grain GEM cell (seed 1) at every Gauss point, ")
+             + f"{100 * strain:g} % in {steps} steps; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}; "
              f"study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what they redid).", "",
              C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to ε_y = 1 %",
-                         "the same up to the peak",
+                         "the same up to the peak", "band contrast (end)",
                          "Newton iterations", "wall [s]"], rows), "",
              *[f"- {m} stopped: {r['failure']}" for m, r in runs.items() if r["failure"]], "",
              "Read: up to 1 % the coarser meshes should approach the finest; beyond it the peak and the softening "
