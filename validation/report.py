@@ -221,7 +221,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.5°).
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
     9 % above it (see specimen_dem/table.md, previous build). Coarser FE² meshes overestimate
-    the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band.
+    the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band,
+    nor with a random cell at every Gauss point (mesh_study.py --heterogeneous: band contrast
+    1.36 on 4 × 8 against 1.51 with identical cells and the DEM's 3.71).
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
     before the peak (5 and 10 steps to 0.5 and 1 %), ours is 10.4× (bench_fe2.py, slower
     machine; 14.8× on the previous one) and 15.8× (peer_study.py, previous machine) faster,
@@ -252,6 +254,7 @@ EXISTING = (
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 15", ("fe2_biaxial_2x4_50g_phi15", "table.md")),
     ("mesh_study.py", ("mesh_study", "table.md")),
+    ("mesh_study.py --heterogeneous", ("mesh_study_heterogeneous", "table.md")),
     ("specimen_dem_study.py", ("specimen_dem", "table.md")),
 )
 
