@@ -557,10 +557,11 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // stops early after max_steps, after `stall_steps` steps that did not halve the residual (a
     // slow rearrangement, which the continuation crosses in fewer, implicit steps; 300: on the
     // 200-grain biaxial to 10 %, seeds 1-4, 100, 1000 and 3000 took 1.37, 1.09 and 1.59 times
-    // as long), or when grains move beyond the candidate margin (rep.needs_refresh). With `path`, the relaxation is dissipative: every step's
-    // tangential return mapping starts from the state before that step (set_path_reference), as
-    // in DEM, instead of from the committed state, so sliding does work against friction along
-    // the path and the cell settles (no stall stop then).
+    // as long), or when grains move beyond the candidate margin (rep.needs_refresh). With
+    // `path`, the relaxation is dissipative: every step's tangential return mapping starts from
+    // the state before that step (set_path_reference), as in DEM, instead of from the committed
+    // state, so sliding does work against friction along the path and the cell settles (no
+    // stall stop then).
     auto relax = [&](const std::array<bool, 3>& mask, int max_steps, double goal, bool path) {
         const double dt_max = path ? 1.0 : 2.0, beta = 0.5;
         const int stall_steps = path ? max_steps : 300;

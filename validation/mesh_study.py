@@ -46,30 +46,25 @@ def main(argv=None):
 
     import numpy as np
 
-    from specimen_dem_study import band_angles
+    from specimen_dem_study import band_contrast, gauss_band
 
     from yade_fe2.fe2.biaxial import GemFactory
 
-    def band_contrast(out):
+    def final_band_contrast(out):
         import h5py
 
         with h5py.File(os.path.join(out, "results.h5"), "r") as f:
-            xy = f["points/coords"][:]
-            last = sorted(f["steps"].keys())[-1]
-            g = f["steps"][last]["gamma_max"][:]
-        xs = np.unique(np.round(xy[:, 0], 9))
-        if len(xs) < 2 or len(np.unique(np.round(xy[:, 1], 9))) < 2:
-            return float("nan")
-        a = band_angles(xy[:, 0], xy[:, 1], g, float(np.min(np.diff(xs))), min_frac=0.3)
-        return 1 + max(a["rising_score"], a["falling_score"]) / a["mean"]
+            g = f["steps"][sorted(f["steps"].keys())[-1]]["gamma_max"][:]
+            return band_contrast(gauss_band(f["points/coords"][:], g))
 
     t0 = time.perf_counter()
     runs = {}
     for mesh in meshes:
         out = os.path.join(work, mesh)
         C.log(f"FE² biaxial on {mesh} Q4, {grains}-grain cells, {100 * strain:g} % in {steps} steps")
-        curve, failure = C.fe2_biaxial_run(out, GemFactory(2e5, grains=grains, seed=1, heterogeneous=args.heterogeneous), sigma3=2e5, axial_strain=strain,
-                                           steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
+        factory = GemFactory(2e5, grains=grains, seed=1, heterogeneous=args.heterogeneous)
+        curve, failure = C.fe2_biaxial_run(out, factory, sigma3=2e5, axial_strain=strain, steps=steps, mesh=mesh,
+                                           mode="processes" if args.workers > 1 else "serial",
                                            workers=args.workers, save_cells="none", vtk=False)
         runs[mesh] = {"curve": curve, "failure": failure, "out": out}
         src = os.path.join(out, "gamma_max.png")
@@ -92,7 +87,7 @@ def main(argv=None):
                         "max_rel_diff_to_finest_before_peak": diff,
                         "max_rel_diff_to_finest_to_1pc": diff1, "failure": r["failure"],
                         "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1]),
-                        "band_contrast": band_contrast(r["out"])}
+                        "band_contrast": final_band_contrast(r["out"])}
         rows.append([mesh, f"{c['q'][k] / 1e6:.4f}", f"{100 * -c['eyy'][k]:.2f}", f"{len(c['q']) - 1} / {steps}",
                      f"{100 * diff1:.2f} %", f"{100 * diff:.2f} %", f"{record[mesh]['band_contrast']:.2f}",
                      int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])

@@ -646,6 +646,18 @@ def band_angles(x, y, g, width, min_frac=0.5, detrend_rows=True):
             "best": a if scores[a] >= scores[bb] else 180 - bb, "mean": float(np.mean(g0)), "scores": scores.tolist()}
 
 
+def gauss_band(xy, g):
+    """:func:`band_angles` of an FE² field ``g`` at Gauss points ``xy`` (N, 2), on strips one
+    Gauss point spacing wide."""
+    strip = float(np.min(np.diff(np.unique(np.round(xy[:, 0], 9)))))  # the Gauss point spacing
+    return band_angles(xy[:, 0], xy[:, 1], g, strip, min_frac=0.3)
+
+
+def band_contrast(angles):
+    """1 + the best strip's excess over its rows / the field mean: near 1 no band."""
+    return 1 + max(angles["rising_score"], angles["falling_score"]) / angles["mean"]
+
+
 def fe2_side(name_dirs, run_if_missing, quick):
     """``{label: (curve, fields)}`` of the FE² runs at σ3 = 0.2 MPa; ``fields`` holds the reference
     Gauss point coordinates and γ_max at every step."""
@@ -764,9 +776,7 @@ def main(argv=None):
         c = r["curve"]
         s = summary_of(-np.asarray(c["eyy"]), np.asarray(c["q"]), np.asarray(c["ev"]))
         xy = r["coords"]
-        gend = r["gamma"][-1]
-        strip = float(np.min(np.diff(np.unique(np.round(xy[:, 0], 9)))))  # the Gauss point spacing
-        ang = band_angles(xy[:, 0], xy[:, 1], gend, strip, min_frac=0.3)
+        ang = gauss_band(xy, r["gamma"][-1])
         s.update({"band": ang, "dir": r["dir"], "failure": r["failure"], "steps": len(c["q"]) - 1, "points": len(xy)})
         fe2_sum[label] = s
 
@@ -884,8 +894,8 @@ def table(args, info, s_dem, angles, fe2_sum, dem, wall, s_other):
         + [f"{s['band']['rising']} / {s['band']['falling']} ({s['points']} Gauss points)" for s in fe2_sum.values()],
         ["band inclination, post-peak increment [°]", f"{band_inc['rising']} / {band_inc['falling']}"] + ["—"] * len(fe2_sum),
         ["band contrast: 1 + (best strip's excess γ over its rows) / field mean (end)",
-         f"{1 + max(band_end['rising_score'], band_end['falling_score']) / band_end['mean']:.2f}"]
-        + [f"{1 + max(s['band']['rising_score'], s['band']['falling_score']) / s['band']['mean']:.2f}" for s in fe2_sum.values()],
+         f"{band_contrast(band_end):.2f}"]
+        + [f"{band_contrast(s['band']):.2f}" for s in fe2_sum.values()],
         ["top − bottom platen stress, median |Δσ_y| / q over the records (dynamics)",
          f(float(np.median(np.abs(dem["syy_top"][1:] - dem["syy_bottom"][1:]) / np.maximum(dem["q"][1:], 1e3))), ".3f")]
         + ["0 (static)"] * len(fe2_sum),
