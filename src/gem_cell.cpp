@@ -41,6 +41,7 @@ void Cell::set_pairs(const std::vector<Pair>& pairs) {
     pairs_ = pairs;
     trial_valid_ = false;
     step_lu_.reset();
+    near_.reset();
 }
 
 void Cell::set_margin(double margin) {
@@ -57,26 +58,51 @@ void Cell::evaluate(bool jacobian) {
     const double kn = law_.kn, kt = law_.kt, mu = law_.tan_phi;
     const std::size_t m = pairs_.size();
 
+    NearPairs& nl = *near_;
+    bool full = !nl.valid || static_cast<std::size_t>(fn_.size()) != m;
+    if (!full) {
+        double move = 0.0;
+        for (int a = 0; a < n_; ++a)
+            move = std::max(move, (du_.segment<2>(3 * a) - nl.du.segment<2>(3 * a)).squaredNorm());
+        const double closing = 2.0 * std::sqrt(move) + (F - nl.F).norm() * nl.lmax;
+        full = !(closing < 0.5 * nl.skin);
+    }
     force_.setZero(3 * n_);
-    fn_.setZero(m);
-    ft_.setZero(m);
-    ft_trial_.setZero(m);
-    ft_limit_.setZero(m);
-    slide_geometry_.setZero(m, 5);
-    status_.assign(m, Open);
-    bonded_.assign(m, 0);
+    if (full) {
+        fn_.setZero(m);
+        ft_.setZero(m);
+        ft_trial_.setZero(m);
+        ft_limit_.setZero(m);
+        slide_geometry_.setZero(m, 5);
+        status_.assign(m, Open);
+        bonded_.assign(m, 0);
+        nl.pairs.clear();
+        nl.du = du_;
+        nl.F = F;
+        nl.skin = kNearSkin * (n_ ? r_.mean() : 0.0);
+        nl.lmax = 0.0;
+    } else {
+        // Only the near pairs were written since the full pass.
+        for (const int c : nl.pairs) {
+            fn_[c] = ft_[c] = 0.0;
+            status_[c] = Open;
+            bonded_[c] = 0;
+            if (!jacobian) continue;
+            ft_trial_[c] = ft_limit_[c] = 0.0;
+            slide_geometry_.row(c).setZero();
+        }
+    }
     Vec3 S = Vec3::Zero();
     Mat3 dS_de = Mat3::Zero();
     if (jacobian) {
-        trip_.clear();
-        trip_.reserve(36 * m + 3 * n_);
+        stiff_.clear();
         B_.setZero(3 * n_, 3);
         Cs_.setZero(3, 3 * n_);
     }
     double sum_f = 0.0;
     int n_loaded = 0;
 
-    for (std::size_t c = 0; c < m; ++c) {
+    auto visit = [&](std::size_t c) {
         const Pair& p = pairs_[c];
         const int i = p.i, j = p.j;
         const Vec2 l0 = committed_branch(p);
@@ -85,7 +111,12 @@ void Cell::evaluate(bool jacobian) {
         const Vec2 l = F * l0 + uj - ui;
         const double reach = r_[i] + r_[j];
         bool bonded = path_ref_ ? ref_bonded_[c] : p.bonded;
-        if (!bonded && l.squaredNorm() >= reach * reach) continue;
+        if (full) {
+            const double near = reach + nl.skin;
+            if (p.bonded || bonded || l.squaredNorm() < near * near) nl.pairs.push_back(static_cast<int>(c));
+            nl.lmax = std::max(nl.lmax, l0.norm());
+        }
+        if (!bonded && l.squaredNorm() >= reach * reach) return;
         const double d = l.norm();
         const Vec2 n = l / d;
         const Vec2 t(-n[1], n[0]);
@@ -110,7 +141,7 @@ void Cell::evaluate(bool jacobian) {
             const bool shear_break = std::abs(ft_trial) > -fn * mu + c_;
             if (tension_break || shear_break) {
                 bonded = false;
-                if (delta <= 0.0) continue;
+                if (delta <= 0.0) return;
             }
         }
         const double limit = -fn * mu + (bonded ? law_.cohesion : 0.0);
@@ -120,9 +151,6 @@ void Cell::evaluate(bool jacobian) {
 
         fn_[c] = fn;
         ft_[c] = ft;
-        ft_trial_[c] = ft_trial;
-        ft_limit_[c] = limit;
-        slide_geometry_.row(c) << t[0], t[1], 1.0 - dl.dot(n) / d, l0[0], l0[1];
         status_[c] = slip ? Slip : Stick;
         bonded_[c] = bonded;
         const Vec2 f = fn * n + ft * t;
@@ -135,7 +163,10 @@ void Cell::evaluate(bool jacobian) {
         force_[3 * j + 2] += ft;
         S += Vec3(f[0] * l[0], f[1] * l[1], 0.5 * (f[0] * l[1] + f[1] * l[0]));
 
-        if (!jacobian) continue;
+        if (!jacobian) return;
+        ft_trial_[c] = ft_trial;
+        ft_limit_[c] = limit;
+        slide_geometry_.row(c) << t[0], t[1], 1.0 - dl.dot(n) / d, l0[0], l0[1];
         // Derivatives through the branch vector l.
         const Eigen::RowVector2d dfn_dl = kn * n.transpose();
         const double stretch = 1.0 - dl.dot(n) / d;
@@ -152,18 +183,12 @@ void Cell::evaluate(bool jacobian) {
                           - (ft / d) * (n * t.transpose());
         const Vec2 df_q = t * dft_dq;
 
-        // dG/dz over z = (ui, qi, uj, qj), G = (f, ft, -f, ft) the forces on i and j.
-        Eigen::Matrix<double, 6, 6> dG;
         Eigen::Matrix<double, 2, 6> df_dz;
         df_dz << -Df_l, df_q, Df_l, df_q;
         Eigen::Matrix<double, 1, 6> dft_dz;
         dft_dz << -dft_dl, dft_dq, dft_dl, dft_dq;
-        dG << df_dz, dft_dz, -df_dz, dft_dz;
-        const int base[2] = {3 * i, 3 * j};
-        for (int a = 0; a < 6; ++a)
-            for (int b = 0; b < 6; ++b)
-                if (dG(a, b) != 0.0)
-                    trip_.emplace_back(base[a / 3] + a % 3, base[b / 3] + b % 3, -dG(a, b));
+        stiff_.push_back({static_cast<int>(c), {}});
+        stiff_.back().k << -df_dz, -dft_dz, df_dz, -dft_dz;
 
         Eigen::Matrix<double, 2, 3> L;
         L << l0[0], 0.0, 0.5 * l0[1], 0.0, l0[1], 0.5 * l0[0];
@@ -183,6 +208,12 @@ void Cell::evaluate(bool jacobian) {
         Cs_.block<3, 2>(0, 3 * j) += ds_dz.block<3, 2>(0, 3) + Al;
         Cs_.col(3 * j + 2) += ds_dz.col(5);
         dS_de += Af * df_de + Al * L;
+    };
+    if (full) {
+        for (std::size_t c = 0; c < m; ++c) visit(c);
+        nl.valid = true;
+    } else {
+        for (const int c : nl.pairs) visit(static_cast<std::size_t>(c));
     }
 
     stress_ = S / V;
@@ -358,7 +389,6 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     }
     SpMat& pattern = sf.pattern;
     std::vector<char>& in_pattern = sf.in_pattern;
-    SpMat A(ndof, ndof);
     auto update_pattern = [&]() {
         bool grown = pattern.nonZeros() == 0;
         for (std::size_t c = 0; c < pairs_.size(); ++c)
@@ -376,12 +406,38 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
                         for (int q = 0; q < 3; ++q) zeros.emplace_back(a + r, b + q, 0.0);
         }
         pattern.setFromTriplets(zeros.begin(), zeros.end());
+        const int* outer = pattern.outerIndexPtr();
+        const int* inner = pattern.innerIndexPtr();
+        auto slot = [&](int row, int col) {
+            return static_cast<int>(std::lower_bound(inner + outer[col], inner + outer[col + 1], row) - inner);
+        };
+        sf.slots.resize(pairs_.size());
+        for (std::size_t c = 0; c < pairs_.size(); ++c) {
+            if (!in_pattern[c]) continue;
+            const int ij[2] = {3 * pairs_[c].i, 3 * pairs_[c].j};
+            for (int bi = 0; bi < 2; ++bi)
+                for (int bj = 0; bj < 2; ++bj)
+                    for (int q = 0; q < 3; ++q) sf.slots[c][6 * bi + 3 * bj + q] = slot(ij[bi], ij[bj] + q);
+        }
+        sf.diagonal.resize(ndof);
+        for (int a = 0; a < ndof; ++a) sf.diagonal[a] = slot(a, a);
     };
+    // K = -dF/du, + regularization and `shift` on the diagonal, scattered into the pattern in
+    // pair order (the sums of a matrix assembled from triplets, to the last bit).
     auto assemble = [&](double shift) {
         update_pattern();
-        A.setFromTriplets(trip_.begin(), trip_.end());
-        K = A + pattern;
-        for (int a = 0; a < ndof; ++a) K.coeffRef(a, a) += reg + shift;
+        if (K.nonZeros() != pattern.nonZeros()) K = pattern;
+        double* v = K.valuePtr();
+        std::fill(v, v + K.nonZeros(), 0.0);
+        for (const PairStiffness& ps : stiff_) {
+            const std::array<int, 12>& sl = sf.slots[ps.pair];
+            for (int a = 0; a < 6; ++a)
+                for (int b = 0; b < 6; ++b) {
+                    const double x = ps.k(a, b);
+                    if (x != 0.0) v[sl[6 * (a / 3) + 3 * (b / 3) + b % 3] + a % 3] += x;
+                }
+        }
+        for (int a = 0; a < ndof; ++a) v[sf.diagonal[a]] += reg + shift;
     };
     // lu holds a factorization without a shift, of this solve or of a state near its start
     bool factorized = near_factorization;
@@ -829,6 +885,7 @@ void Cell::commit() {
     relax_first_ = first_relaxed_;
     trial_valid_ = false;
     step_lu_.reset();
+    near_.reset();
 }
 
 }  // namespace gem

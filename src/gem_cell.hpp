@@ -214,6 +214,7 @@ private:
     VecX du_;
     Vec3 e_ = Vec3::Zero();
     VecX fn_, ft_;
+    // Of the last evaluation with the Jacobian (free_rotation_steps uses them with it):
     VecX ft_trial_, ft_limit_;  // unclamped tangential trial force and friction limit per pair
     MatX slide_geometry_;       // per pair: tangent (2), stretch 1 - dl.n / d, branch l0 (2)
     std::vector<int> status_;
@@ -221,7 +222,13 @@ private:
     VecX force_;          // unbalanced generalised forces (3N)
     Vec3 stress_ = Vec3::Zero();
     double mean_force_ = 0.0;
-    std::vector<Eigen::Triplet<double>> trip_;
+    // -dG/dz of every loaded pair of the trial state, z = (ui, qi, uj, qj), G = (f, ft, -f, ft)
+    // the forces on i and j: the pair's four 3 x 3 blocks of K, in pair order.
+    struct PairStiffness {
+        int pair;
+        Eigen::Matrix<double, 6, 6> k;
+    };
+    std::vector<PairStiffness> stiff_;
     MatX B_;              // -dF/de (3N x 3)
     MatX Cs_;             // dSigma/du (3 x 3N)
     Mat3 Ce_ = Mat3::Zero();  // dSigma/de
@@ -247,9 +254,30 @@ private:
         SparseLU lu;
         SpMat pattern;
         std::vector<char> in_pattern;
+        // Where K's values go in the pattern: per pair of it, for its blocks (i,i), (i,j),
+        // (j,i), (j,j) and their three columns, the index of the block's first row; per degree
+        // of freedom, its diagonal entry.
+        std::vector<std::array<int, 12>> slots;
+        std::vector<int> diagonal;
         bool converged = false;
     };
     Scratch<StepFactorization> step_lu_;
+    // The pairs that can touch in trial states near that of the last full pass of evaluate()
+    // (a Verlet list inside the candidates): those closer than `skin` there, and the bonded
+    // ones. While no pair can have closed by half the skin since (twice the largest grain move
+    // plus the strain change times the longest branch), evaluate() visits only these, in the
+    // same order, so its results are those of a full pass to the last bit. Not part of the
+    // state: a copy, a commit and new pairs start without it.
+    struct NearPairs {
+        std::vector<int> pairs;
+        VecX du;            // fluctuation of the full pass
+        Mat2 F;             // 1 + strain of the full pass
+        double skin = 0.0;  // kNearSkin mean radii
+        double lmax = 0.0;  // longest committed branch vector of a candidate
+        bool valid = false;
+    };
+    static constexpr double kNearSkin = 0.1;
+    Scratch<NearPairs> near_;
 };
 
 }  // namespace gem

@@ -417,6 +417,44 @@ def test_collapse_settles_by_the_dissipative_relaxation():
     assert r.stress[1] > 1.03 * GemCell(cell).stress[1]  # the collapse: |σyy| fell by over 3 %
 
 
+def overlaps(cell):
+    """Every overlapping pair of grains (i, j, image shift) of a periodic cell, by brute force
+    over all pairs and the eight neighbouring images, with its overlap r_i + r_j - |l| [m]."""
+    x, r, H = cell.centres, cell.radii, cell.hsize
+    found = {}
+    for sx in (-1, 0, 1):
+        for sy in (-1, 0, 1):
+            l = x[None, :, :] + (H @ [sx, sy])[None, None, :] - x[:, None, :]
+            delta = r[:, None] + r[None, :] - np.linalg.norm(l, axis=2)
+            for i, j in zip(*np.nonzero(delta > 0)):
+                key = (i, j, sx, sy) if (i, sx, sy) <= (j, -sx, -sy) else (j, i, -sx, -sy)
+                if not (i == j and sx == sy == 0):
+                    found[key] = delta[i, j]
+    return found
+
+
+def test_every_overlap_after_a_long_relaxation_carries_its_contact_force():
+    """Contact detection along thousands of relaxation steps (the core visits only the pairs
+    near contact and redoes a full pass once grains may have closed half that distance): after
+    the collapse below, every overlap found by brute force is a contact with fn = -kn δ, and no
+    contact lacks an overlap."""
+    gem = GemCell(Cell.load(COLLAPSE), SolverOptions(max_cuts=0))
+    r = gem.trial(COLLAPSE_DE)
+    assert r.relaxation_steps > 1000
+    gem.commit()
+    cell = gem.cell()
+    c = cell.contacts
+    loaded = {}
+    for i, j, s, fn in zip(c.i, c.j, np.rint(c.shift).astype(int), c.fn):
+        if fn != 0.0:
+            key = (i, j, s[0], s[1]) if (i, s[0], s[1]) <= (j, -s[0], -s[1]) else (j, i, -s[0], -s[1])
+            loaded[key] = fn
+    found = overlaps(cell)
+    assert len(found) > 300 and set(found) == set(loaded)
+    kn = cell.material.kn
+    assert max(abs(loaded[k] / (-kn * d) - 1) for k, d in found.items()) < 1e-6
+
+
 NEAR = os.path.join(os.path.dirname(__file__), "data", "collapse200_near.npz")
 # The cell of Gauss point 109 of the same run at 0.3 MPa (step 20, sub-step 1/64): its increment
 # starts within 1e-4 of equilibrium, and Newton and the continuation fail from there even after
