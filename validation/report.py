@@ -206,9 +206,11 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** Every FE² study and benchmark below was rerun on build
   fe27786b95 (the solver of these tables), except the `--accept-tol` and `--follow-tol 1e-2`
-  studies and the specimen comparison (older builds, as their headers say); bench_fe2.py and
-  bench_cell.py were rerun since, on a slower machine (an Intel Xeon at 2.0 GHz, where the
-  peer's reduced step takes 2.2× and GEM's 200-grain curve 2.7–3.3× as long).
+  studies and the specimen comparison (older builds, as their headers say); bench_cell.py,
+  bench_fe2.py (and --quick) and peer_study.py were rerun since on build 9583308b65 (the same
+  numerics, with the near-pair force evaluation and the scattered assembly: faster only), on a
+  slower machine (an Intel Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as
+  long as on the previous one; the peer's own time varied by half between two runs there).
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
     stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are those of
     the previous build to 0.3 %. The 0.3 and 0.4 MPa runs complete the 5 %; the 0.2 MPa run,
@@ -225,15 +227,18 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     nor with a random cell at every Gauss point (mesh_study.py --heterogeneous: band contrast
     1.36 on 4 × 8 against 1.51 with identical cells and the DEM's 3.71).
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 10.4× (bench_fe2.py, slower
-    machine; 14.8× on the previous one) and 15.8× (peer_study.py, previous machine) faster,
-    with its cells in equilibrium to 7e-9 against the peer's 0.09. Extrapolated to the peer's
-    512 cells, against the peer's step on the same machine (its reduced step × 16): 5.7× over
-    the first 5 steps, but **0.27× over the peer's whole path (100 steps to 10 %)**: past the
-    peak our step costs 20.8× its pre-peak cost (a 1 × 1 run of the same cells, which now
-    completes the 100 steps), the peer's does not grow. Goal 20×.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.0× as long as the DEM curve
-    of the same pre-peak accuracy on either machine (goal: 10× faster).
+    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 16.7× (bench_fe2.py; 10.4× in a
+    run two hours earlier on the previous build, where the peer's step took 14.7 s against
+    22.1 s; 14.8× on the previous machine) and 13.8× (peer_study.py; 15.8× on the previous
+    machine) faster, with its cells in equilibrium to 7e-9 against the peer's 0.14.
+    Extrapolated to the peer's 512 cells, against the peer's step on the same machine (its
+    reduced step × 16): 11.2× over the first 5 steps (7.4× against the earlier measurement of
+    the peer), but **0.52× over the peer's whole path (100 steps to 10 %; 0.35× against the
+    earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
+    of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.4× as long as the DEM curve
+    of the same pre-peak accuracy (8.6 s against 6.2 s; 2.0× before the near-pair evaluation,
+    on either machine); before the peak GEM is about 3× faster (goal: 10× faster overall).
 
 """
 
