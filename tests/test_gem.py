@@ -417,6 +417,11 @@ def test_collapse_settles_by_the_dissipative_relaxation():
     assert r.stress[1] > 1.03 * GemCell(cell).stress[1]  # the collapse: |σyy| fell by over 3 %
 
 
+def pair_key(i, j, sx, sy):
+    """One name for a pair and its image shift, whichever grain comes first."""
+    return (i, j, sx, sy) if (i, sx, sy) <= (j, -sx, -sy) else (j, i, -sx, -sy)
+
+
 def overlaps(cell):
     """Every overlapping pair of grains (i, j, image shift) of a periodic cell, by brute force
     over all pairs and the eight neighbouring images, with its overlap r_i + r_j - |l| [m]."""
@@ -427,30 +432,26 @@ def overlaps(cell):
             l = x[None, :, :] + (H @ [sx, sy])[None, None, :] - x[:, None, :]
             delta = r[:, None] + r[None, :] - np.linalg.norm(l, axis=2)
             for i, j in zip(*np.nonzero(delta > 0)):
-                key = (i, j, sx, sy) if (i, sx, sy) <= (j, -sx, -sy) else (j, i, -sx, -sy)
                 if not (i == j and sx == sy == 0):
-                    found[key] = delta[i, j]
+                    found[pair_key(i, j, sx, sy)] = delta[i, j]
     return found
 
 
-def test_every_overlap_after_a_long_relaxation_carries_its_contact_force():
-    """Contact detection along thousands of relaxation steps (the core visits only the pairs
-    near contact and redoes a full pass once grains may have closed half that distance): after
-    the collapse below, every overlap found by brute force is a contact with fn = -kn δ, and no
-    contact lacks an overlap."""
-    gem = GemCell(Cell.load(COLLAPSE), SolverOptions(max_cuts=0))
-    r = gem.trial(COLLAPSE_DE)
-    assert r.relaxation_steps > 1000
-    gem.commit()
+def test_contacts_that_close_during_a_solve_are_found(packed60):
+    """A one-step consolidation from 0.2 to 5 MPa closes gaps of up to a third of a radius while
+    Newton and the relaxation change the strain. The core visits only the pairs near contact
+    and must redo its full pass as the others close (measured: a core that never redoes it
+    misses 8 of the 146 contacts here). Every overlap found by brute force over all pairs and
+    images is a contact with fn = -kn δ, and every contact overlaps."""
+    gem = GemLaw.consolidated(packed60, 2e5).gem
+    r = gem.step([0, 0, 0], (True, True, True), [-5e6, -5e6, 0])
+    assert r.residual < 1e-8 and np.allclose(r.stress[:2], -5e6, rtol=1e-6)
     cell = gem.cell()
     c = cell.contacts
-    loaded = {}
-    for i, j, s, fn in zip(c.i, c.j, np.rint(c.shift).astype(int), c.fn):
-        if fn != 0.0:
-            key = (i, j, s[0], s[1]) if (i, s[0], s[1]) <= (j, -s[0], -s[1]) else (j, i, -s[0], -s[1])
-            loaded[key] = fn
+    loaded = {pair_key(i, j, s[0], s[1]): fn
+              for i, j, s, fn in zip(c.i, c.j, np.rint(c.shift).astype(int), c.fn) if fn != 0.0}
     found = overlaps(cell)
-    assert len(found) > 300 and set(found) == set(loaded)
+    assert len(found) > 100 and set(found) == set(loaded)
     kn = cell.material.kn
     assert max(abs(loaded[k] / (-kn * d) - 1) for k, d in found.items()) < 1e-6
 
