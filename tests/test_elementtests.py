@@ -325,3 +325,20 @@ def test_gem_refresh_after_packing_keeps_current_yade_scene(cell50):
     yadeio.scene_from_cell(cell50)  # resets the current scene only
     candidate_pairs(cell50.hsize, cell50.centres, cell50.radii, 1e-5)
     assert len(O.bodies) == n == cell50.n_grains
+
+
+def test_biaxial_reports_loss_of_ellipticity(biax):
+    """Every step's tangent is tested for a shear band; the summary gives the first loss."""
+    log, s = biax["steps"], biax["summary"]
+    ell = np.array([l["ellipticity"] for l in log])
+    assert s["min_ellipticity"] == ell.min()
+    assert 0.5 < ell[0] <= 1.0                 # the sticking packing is close to isotropic
+    assert ell[5:].min() < 0.5 * ell[0]        # sliding contacts soften it towards a band
+    lost = np.flatnonzero(ell <= 0)
+    if lost.size:
+        k = int(lost[0]) + 1
+        assert s["ellipticity_lost_step"] == k
+        assert s["ellipticity_lost_axial_strain"] == pytest.approx(-biax["curve"]["eyy"][k])
+        assert 0.0 <= s["band_angle_at_loss"] == log[k - 1]["band_angle"] <= 90.0
+    else:
+        assert s["ellipticity_lost_step"] is None and s["band_angle_at_loss"] is None

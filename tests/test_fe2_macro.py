@@ -13,7 +13,9 @@ from yade_fe2.errors import ConvergenceError, InputError
 from yade_fe2.fe2 import (BiaxialCase, ElasticFactory, HyperbolicElastic, HyperbolicFactory, Model,
                           biaxial_model, drained_biaxial, isotropic_stress, parse_mesh, run_biaxial,
                           run_problem)
+from yade_fe2.fe2.laws import LinearElastic
 from yade_fe2.fe2.points import SerialPoints
+from yade_fe2.localization import ellipticity
 
 E, NU, S3 = 5.0e7, 0.3, 2.0e5
 
@@ -310,6 +312,30 @@ def test_outputs_and_cell_snapshots(tmp_path):
     gp = read_vtu(os.path.join(out, "vtk", "points_0002.vtu"))
     assert np.array_equal(gp["gamma_max"], gmax)
     assert open(os.path.join(out, "mesh.pvd")).read().count("<DataSet") == 3
+    assert os.path.getsize(os.path.join(out, "ellipticity.png")) > 0
+    # a hyperbolic-elastic law softens in shear but stays elliptic; the log is the HDF5 tangents' test
+    with h5py.File(os.path.join(out, "results.h5")) as f:
+        tangents = [f[f"steps/{k:06d}/tangent"][()] for k in range(3)]
+        assert np.array_equal(f["steps/000002/ellipticity"][()], gp["ellipticity"])
+    log = np.genfromtxt(os.path.join(out, "localization.csv"), delimiter=",", names=True)
+    mins = [ellipticity(C).indicator.min() for C in tangents]
+    assert np.allclose(log["min_ellipticity"], mins, rtol=1e-12) and np.all(log["lost_fraction"] == 0)
+    assert 0 < mins[2] < mins[1] < mins[0] and s["ellipticity_lost_step"] is None
+
+
+class NonElliptic(LinearElastic):
+    """A linear law whose (cubic) stiffness admits bands at ±45° (``C12 > C11``)."""
+
+    def __init__(self, point):
+        super().__init__(E, NU, isotropic_stress(S3))
+        self.stiffness = np.array([[3.0, 3.5, 0.0], [3.5, 3.0, 0.0], [0.0, 0.0, 0.5]]) * 1e7
+
+
+def test_loss_of_ellipticity_is_reported_where_and_at_which_angle(tmp_path):
+    s = run_biaxial(str(tmp_path), factory=NonElliptic, sigma3=S3, axial_strain=0.001, steps=1, mesh="1x2",
+                    vtk=False, hdf5=False, plots=False, save_cells="none")
+    assert s["ellipticity_lost_step"] == 0 and s["ellipticity_lost_axial_strain"] == 0
+    assert s["band_angle_at_loss"] == pytest.approx(45.0, abs=1e-9) and s["max_lost_fraction"] == 1.0
 
 
 @pytest.mark.parametrize("kwargs, message", [

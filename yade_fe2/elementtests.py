@@ -25,6 +25,13 @@ summary also gives them from the exact condensed tangent of the initial state
 (``young_tangent``, ``poisson_tangent``): the purely elastic response with every contact
 sticking, an upper bound of the fitted secant values.
 
+Localization: every step's converged tangent is tested for loss of ellipticity
+(:func:`yade_fe2.localization.ellipticity`; per step ``ellipticity`` and ``band_angle`` in
+``steps``). The summary gives ``min_ellipticity``, ``ellipticity_lost_step`` (the first step whose
+tangent admits a shear band, or None), its ``ellipticity_lost_gamma_max`` and band angle
+``band_angle_at_loss`` [deg, to the x axis], and for a biaxial test
+``ellipticity_lost_axial_strain``.
+
 Checkpoints: with ``out`` given, after every step the :class:`GemCell` (pickled: bitwise-exact
 continuation) and the curve so far are written atomically to ``<out>/gem_<test>.ckpt``
 (temporary file + :func:`os.replace`); ``resume=True`` rewrites the CSV from the checkpoint and
@@ -48,6 +55,7 @@ from . import curves, structure
 from .cell import Cell
 from .errors import ConvergenceError, InputError
 from .gem import GemCell, SolverOptions
+from .localization import ellipticity
 
 __all__ = ["biaxial", "consolidate", "shear", "strain_schedule", "drained_tangent", "CHECKPOINT_VERSION"]
 
@@ -161,12 +169,29 @@ def _row(k, gem, cell, strain0, area0, result, wall):
 
 
 def _log(result, dt):
+    ell = ellipticity(result.tangent)
     return {"iterations": int(result.iterations), "damped_iterations": int(result.damped_iterations),
             "relaxation_steps": int(result.relaxation_steps),
             "dissipative_steps": int(result.dissipative_steps),
             "substeps": int(result.substeps), "refreshes": int(result.refreshes),
             "residual": float(result.residual), "n_contacts": int(result.n_contacts),
-            "n_sliding": int(result.n_sliding), "time": float(dt)}
+            "n_sliding": int(result.n_sliding), "time": float(dt),
+            "ellipticity": float(ell.indicator), "band_angle": float(ell.band_angle)}
+
+
+def _first_loss(st):
+    """Index into ``st["log"]`` of the first step whose tangent lost ellipticity, or None."""
+    return next((i for i, l in enumerate(st["log"]) if l.get("ellipticity", 1.0) <= 0), None)
+
+
+def _localization_summary(st):
+    log = st["log"]
+    values = [l["ellipticity"] for l in log if "ellipticity" in l]
+    i = _first_loss(st)
+    return {"min_ellipticity": float(min(values)) if values else math.nan,
+            "ellipticity_lost_step": None if i is None else i + 1,
+            "ellipticity_lost_gamma_max": None if i is None else float(st["rows"][i + 1]["gamma_max"]),
+            "band_angle_at_loss": None if i is None else float(log[i]["band_angle"])}
 
 
 def _consolidation(gem, target, n_steps, what):
@@ -357,6 +382,7 @@ class _Test:
         damped = np.array([l["damped_iterations"] for l in log], int)
         times = np.array([l["time"] for l in log], float)
         summary.update(st["initial"])
+        summary.update(_localization_summary(st))
         summary.update({
             "test": self.name, "n_grains": int(gem.n_grains), "tol": self.options.tol,
             "steps": int(self.steps), "steps_done": int(st["k"]), "completed": error is None,
@@ -467,6 +493,8 @@ class _Biaxial(_Test):
             "max_lateral_error": float(np.max(np.abs(curve["sxx"] + self.s3)) / self.s3),
             "max_shear_error": float(np.max(np.abs(curve["sxy"])) / self.s3),
         })
+        i = _first_loss(st)
+        s["ellipticity_lost_axial_strain"] = None if i is None else float(-curve["eyy"][i + 1])
         return s
 
     def plot(self, curve, path):

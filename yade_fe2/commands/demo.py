@@ -4,8 +4,8 @@ It is ``yade-fe2 fe2 biaxial`` with a built-in case small enough for a few minut
 (printed when it starts): a 5 cm x 10 cm specimen, rough platens, σ3 = 0.2 MPa, a coarse Q4 mesh
 whose every Gauss point holds its own copy of one periodic GEM cell packed by YADE and
 consolidated to σ3. Outputs (curve CSV/PNG, VTK series for ParaView, HDF5, deformed mesh and
-max-shear-strain PNGs, the centre cell at every step) go to ``--out``; ``--resume`` continues an
-interrupted demo.
+max-shear-strain PNGs, the loss-of-ellipticity map and log, the centre cell at every step) go to
+``--out``; ``--resume`` continues an interrupted demo.
 """
 import os
 
@@ -53,5 +53,6 @@ def run(args):
     summary = fe2_args.run(fe2_args)
     if not args.json:
         print(f"yade-fe2 demo: curve {os.path.join(args.out, 'curve.csv')} and curve.png, ParaView "
-              f"series mesh.pvd and points.pvd, results.h5, mesh.png, gamma_max.png, cells/ in {args.out}")
+              f"series mesh.pvd and points.pvd, results.h5, mesh.png, gamma_max.png, ellipticity.png, "
+              f"localization.csv, cells/ in {args.out}")
     return summary

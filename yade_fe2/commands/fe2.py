@@ -136,4 +136,11 @@ def run(args):
         print(f"peak deviator {summary['peak_deviator'] / 1e6:.4g} MPa at axial strain "
               f"{100 * summary['axial_strain_at_peak']:.3g} %, {summary['newton_iterations']} Newton "
               f"iterations, {summary['wall_time']:.1f} s; outputs in {args.out}")
+        if summary["ellipticity_lost_step"] is None:
+            print("no Gauss point's tangent lost ellipticity (no shear band is admitted)")
+        else:
+            print(f"first loss of ellipticity at step {summary['ellipticity_lost_step']} (axial strain "
+                  f"{100 * summary['ellipticity_lost_axial_strain']:.3g} %), band at "
+                  f"{summary['band_angle_at_loss']:.1f}° to the horizontal; at most "
+                  f"{100 * summary['max_lost_fraction']:.0f} % of the specimen lost it")
     return summary

@@ -14,6 +14,11 @@ compression), ``syy = P/L`` with P the sum of the top reactions (per thickness),
 lateral strain ``V/(V0 (1 + eyy)) - 1``, point-averaged ``coordination``, ``sliding_fraction``
 and ``void_ratio`` (NaN if the laws do not report them), Newton ``iterations``, the final
 ``residual`` and ``wall_time``.
+
+Localization (``localization.csv``, :class:`~yade_fe2.fe2.output.LocalizationLog`): per step
+the volume fraction of Gauss points whose cell tangent admits a shear band (loss of
+ellipticity, :mod:`yade_fe2.localization`) and the band angles; the summary of
+:func:`run_biaxial` gives the first step and axial strain where any point lost it.
 """
 from __future__ import annotations
 
@@ -33,7 +38,7 @@ from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
 from .model import ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, Model
-from .output import CellSnapshots, Hdf5Results, Plots, VtkSeries
+from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
            "HyperbolicFactory", "GemFactory", "law_factory", "run_biaxial", "LAWS"]
@@ -326,8 +331,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     Parameters
     ----------
     out : str
-        Output folder: ``curve.csv``, ``mesh.pvd``/``points.pvd`` + ``vtk/``, ``results.h5``,
-        ``curve.png``/``mesh.png``/``gamma_max.png``, ``cells/`` and ``checkpoint.pkl``.
+        Output folder: ``curve.csv``, ``localization.csv``, ``mesh.pvd``/``points.pvd`` +
+        ``vtk/``, ``results.h5``, ``curve.png``/``mesh.png``/``gamma_max.png``/``ellipticity.png``,
+        ``cells/`` and ``checkpoint.pkl``.
     case : BiaxialCase, optional
         Or its fields as keywords (``sigma3``, ``axial_strain``, ``steps``, ``mesh``,
         ``element``, ``smooth``, ``width``, ``height``).
@@ -397,9 +403,10 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         # only then: a run stopped before this limit existed resumes as if it had had it (see Solver)
         config["last_follow_tol"] = last_follow_tol
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
+    localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
     def observers(points):
-        obs = [curve]
+        obs = [curve, localization]
         if vtk:
             obs.append(VtkSeries(out, model))
         if hdf5:
@@ -423,6 +430,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     rows = curve.rows
     q = np.array([r["q"] for r in rows])
     k = int(np.argmax(q))
+    loss = localization.first_loss()
     return {
         "out": out,
         "peak_deviator": float(q[k]),
@@ -441,4 +449,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "initial_residual": float(solver.initial_residual),
         "resumed": bool(solver.resumed),
         "cells_saved": cells,
+        # first step where a point's tangent admits a shear band (None: none did)
+        "ellipticity_lost_step": None if loss is None else int(loss["step"]),
+        "ellipticity_lost_axial_strain": None if loss is None else float(-next(r["eyy"] for r in rows if r["step"] == loss["step"])),
+        "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
+        "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
     }

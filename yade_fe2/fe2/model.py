@@ -268,6 +268,7 @@ class StepRecord:
     u: np.ndarray
     strain: np.ndarray          # (n_points, 3), total since the start
     stress: np.ndarray          # (n_points, 3)
+    tangent: np.ndarray         # (n_points, 3, 3), the committed tangents
     reactions: np.ndarray       # (n_dofs,), fint - fext (nonzero on prescribed DOFs)
     fields: dict                # {name: (n_points,)}
     iterations: int             # Newton iterations (linear solves) of the step, all sub-steps
@@ -612,7 +613,7 @@ class Solver:
         lam = self.pos / self._den
         rec = StepRecord(
             step=self.step, lam=lam, u=self.u.copy(), strain=m.strain(self.u), stress=self.stress.copy(),
-            reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
+            tangent=np.array(self.tangent, float), reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
             iterations=self._step_iters, residuals=list(self._step_res), substeps=self._step_sub,
             cutbacks=self._step_cut, wall_time=self._wall(),
         )

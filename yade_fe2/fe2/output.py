@@ -9,21 +9,25 @@ Each writer is an *observer* of :class:`~yade_fe2.fe2.model.Solver`: ``start(sol
 drops what it wrote after the checkpoint.
 
 Per-point quantities (Gauss points ``p = e * nqp + q``): ``strain``, ``stress`` (Voigt), the
-maximum shear strain ``gamma_max = sqrt((exx - eyy)² + gxy²)`` and the laws' ``fields()``
+maximum shear strain ``gamma_max = sqrt((exx - eyy)² + gxy²)``, the loss-of-ellipticity test of
+the committed tangent (``ellipticity``: ``<= 0`` where the tangent admits a shear band, and its
+``band_angle`` in degrees to the x axis; :mod:`yade_fe2.localization`) and the laws' ``fields()``
 (``void_ratio``, ``coordination``, ...). Element values are volume-weighted means of their points.
 """
 from __future__ import annotations
 
 import base64
 import json
+import math
 import os
 import shutil
 
 import numpy as np
 
+from ..localization import ellipticity
 from .checkpoint import atomic_write
 
-__all__ = ["VtkSeries", "Hdf5Results", "Plots", "CellSnapshots", "gamma_max", "element_means",
+__all__ = ["VtkSeries", "Hdf5Results", "Plots", "CellSnapshots", "LocalizationLog", "gamma_max", "element_means",
            "write_vtu", "read_vtu", "write_pvd", "RESULTS_FORMAT"]
 
 RESULTS_FORMAT = "yade-fe2-fe2-results"
@@ -47,8 +51,11 @@ def element_means(model, values):
 
 
 def point_quantities(rec):
-    """``{name: (n_points,) or (n_points, 3)}``: strain, stress, gamma_max and the law fields."""
-    out = {"strain": rec.strain, "stress": rec.stress, "gamma_max": gamma_max(rec.strain)}
+    """``{name: (n_points,) or (n_points, 3)}``: strain, stress, gamma_max, ellipticity,
+    band_angle and the law fields."""
+    ell = ellipticity(rec.tangent)
+    out = {"strain": rec.strain, "stress": rec.stress, "gamma_max": gamma_max(rec.strain),
+           "ellipticity": ell.indicator, "band_angle": ell.band_angle}
     out.update(rec.fields)
     return out
 
@@ -198,7 +205,8 @@ class Hdf5Results:
 
     Layout: root attributes ``format``, ``version``, ``config`` (JSON); ``mesh/p``, ``mesh/t``,
     ``mesh/doflocs``; ``points/coords``, ``points/volumes``, ``points/element``;
-    ``steps/NNNNNN/{u, strain, stress, reactions, gamma_max, fields/<name>}`` with attributes
+    ``steps/NNNNNN/{u, strain, stress, tangent, reactions, gamma_max, ellipticity, band_angle,
+    fields/<name>}`` with attributes
     ``lam, iterations, residuals, substeps, cutbacks, wall_time``; and ``curve/<column>`` when a
     curve (an object with ``rows``: list of dicts) is given. Each step is written to a copy of
     the file that then replaces it, so the file is always complete.
@@ -259,9 +267,11 @@ class Hdf5Results:
             if key in f["steps"]:
                 del f["steps"][key]
             g = f["steps"].create_group(key)
-            for name in ("u", "strain", "stress", "reactions"):
+            for name in ("u", "strain", "stress", "tangent", "reactions"):
                 g[name] = getattr(rec, name)
-            g["gamma_max"] = gamma_max(rec.strain)
+            q = point_quantities(rec)
+            for name in ("gamma_max", "ellipticity", "band_angle"):
+                g[name] = q[name]
             fg = g.create_group("fields")
             for name, v in rec.fields.items():
                 fg[name] = v
@@ -287,7 +297,9 @@ class Hdf5Results:
 class Plots:
     """PNG figures, redrawn every ``every`` steps and at the end: ``curve.png`` (from
     ``curve.rows``, if a curve is given), ``mesh.png`` (deformed mesh, displacements ×
-    ``scale``) and ``gamma_max.png`` (element maximum shear strain on the deformed mesh)."""
+    ``scale``), ``gamma_max.png`` (element maximum shear strain on the deformed mesh) and
+    ``ellipticity.png`` (element mean of the ellipticity indicator: blue elliptic, red where the
+    cells' tangents admit a band)."""
 
     name = "plots"
 
@@ -341,16 +353,24 @@ class Plots:
             plt.close(fig)
             self._commit("curve.png")
         polys = self._outline(rec.u)
-        for fname, values in (("mesh.png", None), ("gamma_max.png", element_means(self.model, gamma_max(rec.strain)))):
+        q = point_quantities(rec)
+        maps = (("mesh.png", None, None, None, None),
+                ("gamma_max.png", 100 * element_means(self.model, q["gamma_max"]),
+                 "max shear strain γ_max [%]", "viridis", None),
+                ("ellipticity.png", element_means(self.model, q["ellipticity"]),
+                 "ellipticity min det Q / max |det Q| (≤ 0: band possible)", "RdBu", (-1.0, 1.0)))
+        for fname, values, label, cmap, limits in maps:
             fig, ax = plt.subplots(figsize=(4, 6))
             ref = PolyCollection(self._outline(np.zeros_like(rec.u)), facecolors="none", edgecolors="0.8", linewidths=0.5)
             ax.add_collection(ref)
             style = {"facecolors": "none"} if values is None else {}
             pc = PolyCollection(polys, edgecolors="k", linewidths=0.4, **style)
             if values is not None:
-                pc.set_array(100 * values)
-                pc.set_cmap("viridis")
-                fig.colorbar(pc, ax=ax, label="max shear strain γ_max [%]")
+                pc.set_array(values)
+                pc.set_cmap(cmap)
+                if limits is not None:
+                    pc.set_clim(*limits)
+                fig.colorbar(pc, ax=ax, label=label)
             ax.add_collection(pc)
             ax.autoscale_view()
             ax.set_aspect("equal")
@@ -399,6 +419,59 @@ class CellSnapshots:
 
     def state(self):
         return None
+
+    def finish(self, solver):
+        pass
+
+
+# ------------------------------------------------------------------------------ localization
+class LocalizationLog:
+    """``localization.csv``: per converged step, where the points' tangents admit a shear band
+    (:func:`yade_fe2.localization.ellipticity`).
+
+    Columns: ``step``, ``lam``, ``lost_fraction`` (volume fraction of the points whose tangent
+    lost ellipticity), ``min_ellipticity``, ``min_point`` (its Gauss point), ``band_angle_at_min``
+    and ``mean_band_angle_lost`` (volume-weighted over the points that lost it; NaN if none)
+    [deg, to the x axis, in [0, 90]]. :meth:`first_loss` is the first such row."""
+
+    name = "localization"
+    COLUMNS = ("step", "lam", "lost_fraction", "min_ellipticity", "min_point", "band_angle_at_min",
+               "mean_band_angle_lost")
+
+    def __init__(self, path, model):
+        self.path = path
+        self.model = model
+        self.rows = []
+
+    def start(self, solver, state):
+        self.rows = [] if state is None else [dict(r) for r in state]
+        self._write()
+
+    def record(self, solver, rec):
+        ell = ellipticity(rec.tangent)
+        w = self.model.point_volumes
+        lost = np.asarray(ell.lost, bool)
+        k = int(np.argmin(ell.indicator))
+        row = {"step": rec.step, "lam": float(rec.lam), "lost_fraction": float(w[lost].sum() / w.sum()),
+               "min_ellipticity": float(ell.indicator[k]), "min_point": k,
+               "band_angle_at_min": float(ell.band_angle[k]),
+               "mean_band_angle_lost": float(np.sum(w[lost] * ell.band_angle[lost]) / w[lost].sum())
+               if lost.any() else math.nan}
+        self.rows = [r for r in self.rows if r["step"] < rec.step] + [row]
+        self._write()
+
+    def first_loss(self):
+        """The first row with ``lost_fraction > 0``, or None."""
+        return next((r for r in self.rows if r["lost_fraction"] > 0), None)
+
+    def _write(self):
+        lines = [",".join(self.COLUMNS)]
+        lines += [",".join(repr(r[c]) if isinstance(r[c], float) else str(r[c]) for c in self.COLUMNS)
+                  for r in self.rows]
+        atomic_write(self.path, ("\n".join(lines) + "\n").encode())
+
+    def state(self):
+        return [dict(r) for r in self.rows]
 
     def finish(self, solver):
         pass
