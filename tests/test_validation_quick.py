@@ -104,3 +104,28 @@ def test_mohr_coulomb_fit_recovers_a_known_envelope():
     fit = mohr_coulomb(s3, s1)
     assert fit["c"] == pytest.approx(c, rel=1e-9)
     assert fit["phi_deg"] == pytest.approx(32.0, rel=1e-9)
+
+
+def test_classical_band_angles_from_a_curve():
+    from localization_study import classical_angles
+
+    g = np.linspace(0, 0.05, 11)
+    curve = {"stress_ratio": np.full(11, 3.0), "gamma_max": g, "ev": 0.01 - 0.5 * g}
+    a = classical_angles(curve, 5)
+    # sin φ = (3 - 1)/(3 + 1) = 1/2 and sin ψ = 1/2: both 30°
+    assert a["coulomb"] == pytest.approx(60.0) and a["roscoe"] == pytest.approx(60.0)
+    assert a["arthur"] == pytest.approx(60.0)
+
+
+def test_cells_lose_ellipticity_near_the_peak_at_a_granular_band_angle(tmp_path):
+    """Quick localization study (two 50-grain cells to 3 %): the cell tangent admits a shear band
+    by the first peak, at an angle between Roscoe's and Coulomb's (sands: Arthur's, in between)."""
+    import localization_study
+
+    out = localization_study.main(["--quick", "--results", str(tmp_path)])
+    assert os.path.exists(os.path.join(out["results"], "localization.png"))
+    for r in out["runs"]:
+        assert r["lost_step"] is not None, r
+        assert 0.005 < r["lost_strain"] <= r["peak_strain"] + 0.005 and r["lost_ratio"] > 0.85 * r["peak_ratio"], r
+        assert r["roscoe"] - 5 <= r["band_angle"] <= r["coulomb"] + 5, r
+        assert r["roscoe"] < r["coulomb"]
