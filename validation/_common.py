@@ -303,6 +303,40 @@ def fe2_followed_steps(out):
     return int(s.get("followed_steps", 0)), int(s.get("last_followed_steps", 0))
 
 
+def fe2_localization(out, curve):
+    """Loss of ellipticity in the FE² run in ``out`` (its ``localization.csv``, see
+    :class:`yade_fe2.fe2.output.LocalizationLog`), or None if the run has no log (made before
+    it existed): ``{"step", "axial_strain", "band_angle", "max_lost_fraction", "end_lost_fraction"}``,
+    the first three None if no point ever lost it."""
+    import csv
+
+    path = os.path.join(out, "localization.csv")
+    if not os.path.exists(path):
+        return None
+    with open(path, newline="") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    if not rows:
+        return None
+    first = next((r for r in rows if r["lost_fraction"] > 0), None)
+    res = {"step": None, "axial_strain": None, "band_angle": None,
+           "max_lost_fraction": max(r["lost_fraction"] for r in rows), "end_lost_fraction": rows[-1]["lost_fraction"]}
+    if first is not None:
+        k = int(np.flatnonzero(np.asarray(curve["step"]) == first["step"])[0])
+        res.update({"step": int(first["step"]), "axial_strain": float(-curve["eyy"][k]),
+                    "band_angle": first["mean_band_angle_lost"]})
+    return res
+
+
+def fe2_localization_cell(loc):
+    """A table cell for :func:`fe2_localization`'s result."""
+    if loc is None:
+        return "not logged"
+    if loc["step"] is None:
+        return "never"
+    return (f"{100 * loc['axial_strain']:.2f} ({loc['band_angle']:.0f}°; max {100 * loc['max_lost_fraction']:.0f} %, "
+            f"end {100 * loc['end_lost_fraction']:.0f} %)")
+
+
 def plot_fe2_curves(curves, path):
     """Deviator and volumetric strain against axial strain of FE² curves ``{label: curve}``."""
     import matplotlib

@@ -6,7 +6,8 @@ copied to every Gauss point), resumable: a stopped study continues where it was.
 strain at peak, dilatancy, the fitted c' and φ' beside the paper's 0.0486 MPa and 32.3°),
 ``curves.png`` (deviator and volumetric strain against axial strain, Fig. 16), ``mohr.png``
 (Fig. 18) and ``micro_*.png`` (force chains and velocities of the centre cell early and at the
-end, Figs. 19–22). The full mode's mesh is coarser than the paper's (see ``--mesh``).
+end, Figs. 19–22); the table also gives where the cells' tangents first admit a shear band (loss
+of ellipticity, each run's ``localization.csv``). The full mode's mesh is coarser than the paper's (see ``--mesh``).
 
     /usr/bin/python3 validation/fe2_biaxial_study.py [--quick]
 """
@@ -90,6 +91,7 @@ def main(argv=None):
                    "loose_steps": int(np.sum(np.asarray(curve["residual"])[1:] > 1e-6)),
                    "failure": failure}
         summary["followed_steps"], summary["last_followed_steps"] = C.fe2_followed_steps(out)
+        summary["localization"] = C.fe2_localization(out, curve)
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -132,7 +134,8 @@ def main(argv=None):
     rows = [[f"{s3 / 1e6:g}", f"{r['summary']['peak_deviator'] / 1e6:.4f}", f"{100 * r['summary']['axial_strain_at_peak']:.2f}",
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}",
-             f"{r['summary']['followed_steps']} ({r['summary']['last_followed_steps']})"]
+             f"{r['summary']['followed_steps']} ({r['summary']['last_followed_steps']})",
+             C.fe2_localization_cell(r["summary"]["localization"])]
             + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
@@ -147,7 +150,8 @@ def main(argv=None):
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
-                         "steps done", "Newton iterations", "wall [s]", "followed steps"]
+                         "steps done", "Newton iterations", "wall [s]", "followed steps",
+                         "first loss of ellipticity at ε_y [%] (band angle; share of the specimen lost: max, end)"]
                         + (["loose steps"] if args.accept_tol is not None else []), rows), "",
              *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
                if r["summary"]["failure"]], "",
@@ -164,6 +168,10 @@ def main(argv=None):
              "A peak at the last step done means the test ended before the peak: its q and the fit are lower "
              "bounds. " + ("Every peak here lies before the last step done." if all(r["summary"]["peak_before_end"] for r in runs.values())
                            else "Some peaks are at the last step done (lower bounds)."), "",
+             "Loss of ellipticity: the first step where a Gauss point's cell tangent admits a shear band "
+             "(yade_fe2.localization; the run's localization.csv), the volume-weighted mean band angle of those "
+             "points to the σ3 direction, and the share of the specimen whose cells admit one (largest over the "
+             "run, and at the end). 'not logged': a run made before the log existed.", "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
              "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:
