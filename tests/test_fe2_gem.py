@@ -7,6 +7,7 @@ import pytest
 from yade_fe2.curves import read_curve
 from yade_fe2.fe2 import run_biaxial
 from yade_fe2.fe2.biaxial import GemFactory
+from yade_fe2.localization import ellipticity
 
 S3 = 2.0e5
 
@@ -24,11 +25,12 @@ def test_gem_patch_equals_single_cell_drained_biaxial(tmp_path):
 
     gem = GemFactory(S3, grains=30, seed=1)(0).gem        # the same cell, consolidated alike
     held = np.array(gem.stress)
-    ref = [held.copy()]
+    ref, ref_tangent = [held.copy()], []
     for _ in range(steps):
         r = gem.step([0.0, -strain / steps, 0.0], stress_mask=(True, False, True), target=held)
         assert r.residual < 1e-8
         ref.append(np.array(r.stress))
+        ref_tangent.append(np.array(r.tangent))
     ref = np.array(ref)
 
     curve = read_curve(os.path.join(tmp_path, "curve.csv"))
@@ -42,7 +44,15 @@ def test_gem_patch_equals_single_cell_drained_biaxial(tmp_path):
 
     with h5py.File(os.path.join(tmp_path, "results.h5")) as f:
         stress = f["steps"][f"{steps:06d}"]["stress"][()]
+        tangents = [f["steps"][f"{k:06d}"]["tangent"][()] for k in range(1, steps + 1)]
+        indicators = [f["steps"][f"{k:06d}"]["ellipticity"][()] for k in range(1, steps + 1)]
     assert np.abs(stress - ref[-1]).max() <= 1e-9 * S3     # the same stress at every point
+    # ... and the same tangent (strain-driven FE² trials against the cell's mixed-control steps;
+    # measured <= 3e-12), so the same loss-of-ellipticity test as the cell's own
+    for C, Cref, ind in zip(tangents, ref_tangent, indicators):
+        print("max rel tangent diff:", np.abs(C - Cref).max() / np.abs(Cref).max())
+        assert np.abs(C - Cref).max() <= 1e-10 * np.abs(Cref).max()
+        assert np.allclose(ind, ellipticity(Cref).indicator, atol=1e-6)
 
 
 def test_newton_with_gem_tangents_converges_quadratically():
