@@ -269,10 +269,32 @@ def pin_solver(commit=None):
     return sha
 
 
+def fe2_builds_text(outs):
+    """``"GEM build X"`` if every run folder in ``outs`` ({label: folder}) was made by build X,
+    else the builds run by run (:func:`fe2_builds`)."""
+    builds = {label: fe2_builds(out) for label, out in outs.items()}
+    if len(set(builds.values())) == 1:
+        return f"GEM build {next(iter(builds.values()))}"
+    return "GEM builds " + "; ".join(f"{label}: {b}" for label, b in builds.items())
+
+
+def _curve_steps(out):
+    """The last step in ``out/curve.csv`` (written with every checkpoint), or -1 if none."""
+    from yade_fe2.curves import read_curve
+
+    path = os.path.join(out, "curve.csv")
+    if not os.path.exists(path):
+        return -1
+    steps = read_curve(path)["step"]
+    return int(steps[-1]) if len(steps) else -1
+
+
 def fe2_biaxial_run(out, factory, **kw):
     """One resumable FE² biaxial run (``yade_fe2.fe2.run_biaxial(out, factory=factory, **kw)``)
     for the FE² studies. A run that stops with ``ConvergenceError`` stays stopped: the error is
-    kept in ``out/failed.json`` and its converged rows are used. Returns ``(curve, failure)``."""
+    kept in ``out/failed.json`` and its converged rows are used. The GEM build that made each
+    stretch of steps is appended to ``out/builds.json`` (see :func:`fe2_builds`). Returns
+    ``(curve, failure)``."""
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.fe2 import run_biaxial
@@ -283,6 +305,7 @@ def fe2_biaxial_run(out, factory, **kw):
         with open(failed) as f:
             failure = json.load(f)["failure"]
     else:
+        first = _curve_steps(out)
         try:
             run_biaxial(out, factory=factory, resume=True,
                         progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
@@ -290,7 +313,27 @@ def fe2_biaxial_run(out, factory, **kw):
             failure = str(exc)
             log(f"  stopped: {failure}")
             write_json({"failure": failure}, failed)
+        finally:
+            last = _curve_steps(out)
+            if last > first:
+                builds = read_json(os.path.join(out, "builds.json"), [])
+                builds.append({"build": solver_key(), "steps": [max(first, 0), last],
+                               "date": time.strftime("%Y-%m-%d %H:%M %Z")})
+                write_json_atomic(builds, os.path.join(out, "builds.json"))
     return read_curve(os.path.join(out, "curve.csv")), failure
+
+
+def fe2_builds(out):
+    """The GEM builds that made the steps of the FE² run in ``out``, as text: ``"9583308b65"``, or
+    ``"fe27786b95 (steps 0-14), 9583308b65 (14-20)"``; ``"not recorded"`` for a run made before
+    :func:`fe2_biaxial_run` kept ``builds.json``."""
+    builds = read_json(os.path.join(out, "builds.json"))
+    if not builds:
+        return "not recorded"
+    names = {b["build"] for b in builds}
+    if len(names) == 1:
+        return names.pop()
+    return ", ".join(f"{b['build']} ({b['steps'][0]}-{b['steps'][1]})" for b in builds)
 
 
 def fe2_followed_steps(out):

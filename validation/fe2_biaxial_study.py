@@ -146,7 +146,9 @@ def main(argv=None):
                 "brackets those at the smallest sub-step)" if follow else "(the cells never follow the Newton iterates)")
              + ("" if args.accept_tol is None else f" (a stalled iterate accepted at <= {args.accept_tol:g}: "
                 "the 'loose steps' column)") + ", "
-             f"{args.workers} worker processes; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}, "
+             f"{args.workers} worker processes; "
+             f"{C.fe2_builds_text({f'{s3 / 1e6:g} MPa': r['out'] for s3, r in runs.items()})}; "
+             f"{time.strftime('%Y-%m-%d %H:%M')}, "
              f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
              "they redid). The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",

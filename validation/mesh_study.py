@@ -98,7 +98,8 @@ def main(argv=None):
              f"Rough platens, σ3 = 0.2 MPa, "
              + (f"a different random {grains}-grain GEM cell (seeds from 1) at every Gauss point, " if args.heterogeneous
                 else f"one {grains}-grain GEM cell (seed 1) at every Gauss point, ")
-             + f"{100 * strain:g} % in {steps} steps; GEM build {C.solver_key()}; {time.strftime('%Y-%m-%d %H:%M')}; "
+             + f"{100 * strain:g} % in {steps} steps; "
+             f"{C.fe2_builds_text({m: r['out'] for m, r in runs.items()})}; {time.strftime('%Y-%m-%d %H:%M')}; "
              f"study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what they redid).", "",
              C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to ε_y = 1 %",
                          "the same up to the peak", "band contrast (end)",
