@@ -342,3 +342,11 @@ def test_biaxial_reports_loss_of_ellipticity(biax):
         assert 0.0 <= s["band_angle_at_loss"] == log[k - 1]["band_angle"] <= 90.0
     else:
         assert s["ellipticity_lost_step"] is None and s["band_angle_at_loss"] is None
+
+
+def test_cli_biaxial_text_reports_ellipticity(cell50_file, tmp_path, capsys):
+    assert main(["cell", "biaxial", "--cell", cell50_file, "--axial-strain", "0.004", "--steps", "4",
+                 "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    # 0.4 % is well before the first loss of ellipticity of these cells (1.3-2 %)
+    assert "the tangent stays elliptic (smallest indicator 0." in out

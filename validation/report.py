@@ -204,23 +204,35 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** Every FE² study and benchmark below was rerun on build
-  fe27786b95 (the solver of these tables), except the `--accept-tol` and `--follow-tol 1e-2`
-  studies and the specimen comparison (older builds, as their headers say); bench_cell.py,
-  bench_fe2.py (and --quick) and peer_study.py were rerun since on build 9583308b65 (the same
-  numerics, with the near-pair force evaluation and the scattered assembly: faster only), on a
-  slower machine (an Intel Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as
-  long as on the previous one; the peer's own time varied by half between two runs there).
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells): every peak comes before the run
-    stops, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are those of
-    the previous build to 0.3 %. The 0.3 and 0.4 MPa runs complete the 5 %; the 0.2 MPa run,
-    made when the follow limit at the smallest sub-step was 1e-2, stops at 3.5 %, where the
-    macro Newton stagnates at 1/64 of a step on residuals of 1.6e-2–1.7e-2. Past the peak a
-    Gauss point's cell has a slip cascade in one iterate and not in the next; the cells then
-    follow the iterates (committed after each) from residuals up to 1e-3, or, at the smallest
-    sub-step, 3e-2 now (with which that run completes the 5 % with the same peak, README).
-    With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse 2 × 4
-    mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.5°).
+- **Section 4 (by reference).** The FE² studies below (fe2_biaxial_study.py on 4 × 8 with
+  200-grain cells at φ = 25° and on 2 × 4, mesh_study.py with and without random cells, now up
+  to 8 × 16), localization_study.py, bench_cell.py, bench_fe2.py (and --quick) and
+  peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
+  to the last bit, with a faster force evaluation and assembly), on a slower machine (an Intel
+  Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as long as on the previous one;
+  the peer's own time varied by half between two runs there). gem_vs_dem.py and the φ = 15°
+  study on 4 × 8 ran on fe27786b95, the `--accept-tol` and `--follow-tol 1e-2` studies and the
+  specimen comparison on older builds, as their headers say.
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 9583308b65: every
+    run completes the 5 % and peaks before the end, φ' = 31.8° (paper 32.3°) and
+    c' = −0.025 MPa (paper 0.049); the peaks are those of earlier builds to 0.3 %. Past the peak
+    a Gauss point's cell has a slip cascade in one iterate and not in the next; the cells then
+    follow the iterates (committed after each) from residuals up to 1e-3, or 3e-2 at the
+    smallest sub-step (64, 13 and 16 such sub-steps at 0.2, 0.3 and 0.4 MPa; the 0.2 MPa run,
+    1518 Newton iterations, 58 min, stopped at 3.5 % when the smallest sub-step's limit was
+    1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse
+    2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.5°).
+  - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
+    cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
+    at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
+    and 0.4 MPa), then hovers about zero; the band it admits lies at 48–61° to σ3 (median of the
+    losing steps 49–54°), between Roscoe (48–52°) and Coulomb (57–61°), like the DEM specimen's
+    bands (50°/56°; 46°/49° post-peak). In the FE² runs on 2 × 4 meshes the first Gauss points
+    lose it at 1.0–2.75 %, before every peak, in up to 50–78 % of the specimen: the macro
+    problem is then no longer elliptic there (unregularised, as the paper says). The macro Newton
+    is not stopped by it: it keeps converging in 3–5 iterations, and where it first cuts a step
+    back (3 of the 9 2 × 4 runs, and the 4 × 8 run of the mesh study), that comes 2–13 steps
+    after the first loss.
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
     9 % above it (see specimen_dem/table.md, previous build). Coarser FE² meshes overestimate
     the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band,
@@ -246,6 +258,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
 #: Results included by reference: (command, results file); ``--all`` reruns the commands.
 EXISTING = (
     ("gem_vs_dem.py", ("gem_vs_dem", "table.md")),
+    ("localization_study.py", ("localization", "table.md")),
     ("bench_cell.py", ("bench_cell.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
     ("bench_fe2.py", ("bench_fe2.md",)),

@@ -135,6 +135,11 @@ def run_biaxial(args):
         print(f"  E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.3f} (initial tangent: {s['young_tangent'] / 1e6:.4g} MPa, "
               f"{s['poisson_tangent']:.3f}), peak σ1/σ3 = {s['peak_stress_ratio']:.3f} (φ = {s['peak_friction_deg']:.1f}°) "
               f"at {100 * s['peak_axial_strain']:.2f} %  -> {res['files']['csv']}")
+        if s["ellipticity_lost_step"] is None:
+            print(f"  the tangent stays elliptic (smallest indicator {s['min_ellipticity']:.3f}): no shear band")
+        else:
+            print(f"  the tangent first admits a shear band at {100 * s['ellipticity_lost_axial_strain']:.2f} % "
+                  f"(step {s['ellipticity_lost_step']}), band at {s['band_angle_at_loss']:.1f}° to the σ3 direction")
     return _report(s, res["files"])
 
 
