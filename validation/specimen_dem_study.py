@@ -37,10 +37,10 @@ transform of the field), found in (0°, 90°) and (90°, 180°) separately (the 
 FE² side: the FE² run of ``validation/fe2_biaxial_study.py`` at σ3 = 0.2 MPa (5 cm × 10 cm,
 rough platens, 2 × 4 Q4, one 100-grain cell, φ = 25°, 5 % in 20 steps) is reused from
 ``validation/work/`` if it is there (else it is run, ≈ 2 min); the 50-grain one is shown too if
-present, the 4 × 8 one of ``validation/mesh_study.py`` (50-grain cells), and the 4 × 8 one with
-200-grain cells (the paper's cell size; ``fe2_biaxial_study.py --mesh 4x8 --grains 200
---steps 20``). Their band angles
-are measured with the same Radon transform on their Gauss points (32 or 128: coarse). The
+present, the 4 × 8 and 8 × 16 ones of ``validation/mesh_study.py`` (50-grain cells), and the
+4 × 8 one with 200-grain cells (the paper's cell size; ``fe2_biaxial_study.py --mesh 4x8
+--grains 200 --steps 20``). Their band angles are measured with the same Radon transform on
+their Gauss points (32, 128 or 512: coarse). The
 element tests of single cells (``particle_count_study``, ``gem_vs_dem``) are quoted beside.
 
 Outputs in ``validation/results/specimen_dem[_quick]/``: ``table.md`` / ``table.json``,
@@ -82,6 +82,7 @@ FE2_DIRS = {  # existing FE² runs of fe2_biaxial_study.py at σ3 = 0.2 MPa, φ 
     "FE² 2x4 Q4, 50-grain cells": ["fe2_biaxial_2x4_50g_phi25_2x4_50_0.04_16"],
     "FE² 4x8 Q4, 50-grain cells": ["mesh_study_50_0.04_16/4x8"],  # validation/mesh_study.py
     "FE² 4x8 Q4, 200-grain cells": ["fe2_biaxial_4x8_200g_phi25_4x8_200_0.05_20"],  # the paper's cell size
+    "FE² 8x16 Q4, 50-grain cells": ["mesh_study_50_0.04_16/8x16"],  # mesh_study.py --meshes ...,8x16
 }
 
 
@@ -955,7 +956,7 @@ def table(args, info, s_dem, angles, fe2_sum, dem, wall, s_other):
              "the smallest Gauss point spacing for FE²) of largest mean γ_max, searched separately for the rising (0–90°) and the falling (90–180°) "
              "arm; a contrast near 1 means no band. A barrel (strain concentrated at mid-height, uniform across the "
              "width) has a small spread within rows beside the spread of its row means; a band a large one. The FE² fields "
-             "have 32 (2 × 4) or 128 (4 × 8) Gauss points: their angles are coarse figures.", "",
+             "have 32 (2 × 4), 128 (4 × 8) or 512 (8 × 16) Gauss points: their angles are coarse figures.", "",
              f"This invocation took {wall:.0f} s (the DEM runs, cached, are timed above). Figures: curves.png (DEM and FE² curves), dem_gamma.png (DEM γ_max "
              "fields with the two band lines found, and the deformed specimen), dem_curve.csv; the final YADE scene: "
              f"`{info['scene']}` (git-ignored cache, 2 MB; `yade` opens it)."]
