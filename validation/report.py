@@ -272,7 +272,7 @@ EXISTING = (
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 25", ("fe2_biaxial_2x4_50g_phi25", "table.md")),
     ("fe2_biaxial_study.py --grains 50 --axial-strain 0.04 --steps 16 --friction 15", ("fe2_biaxial_2x4_50g_phi15", "table.md")),
     ("mesh_study.py --meshes 1x2,2x4,4x8,8x16", ("mesh_study", "table.md")),
-    ("mesh_study.py --heterogeneous", ("mesh_study_heterogeneous", "table.md")),
+    ("mesh_study.py --heterogeneous --meshes 1x2,2x4,4x8,8x16", ("mesh_study_heterogeneous", "table.md")),
     ("specimen_dem_study.py", ("specimen_dem", "table.md")),
 )
 
