@@ -234,10 +234,13 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     back (3 of the 9 2 × 4 runs, and the 4 × 8 run of the mesh study), that comes 2–13 steps
     after the first loss.
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
-    9 % above it (see specimen_dem/table.md, previous build). Coarser FE² meshes overestimate
-    the DEM peak (1.32–1.63×). The DEM specimen forms an X of bands; no FE² run forms a band,
-    nor with a random cell at every Gauss point (mesh_study.py --heterogeneous: band contrast
-    1.36 on 4 × 8 against 1.51 with identical cells and the DEM's 3.71).
+    9 % above it, at 2.75 % against 1.40 % (specimen_dem/table.md, rerun: the DEM specimen
+    anew, the same to the digit). Coarser FE² meshes overestimate the DEM peak more (1.38–1.63×);
+    8 × 16 with 50-grain cells 1.24×, with random cells 0.376/0.310 = 1.21×. The DEM specimen
+    forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
+    (8 × 16, identical cells; 1.57 with random cells, whose 8 × 16 run stops in its last step
+    when one cell cannot be brought to equilibrium) against the DEM's 3.71, although their cells
+    admit bands from 0.75–1.25 % on.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
     before the peak (5 and 10 steps to 0.5 and 1 %), ours is 16.7× (bench_fe2.py; 10.4× in a
     run two hours earlier on the previous build, where the peer's step took 14.7 s against
