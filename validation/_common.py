@@ -126,6 +126,18 @@ def solver_key():
     return _KEY[0]
 
 
+def build_work_folder(name, fresh=False):
+    """``validation/work/<name>_<solver_key()>``, created (emptied first if ``fresh``): a study's
+    cache of runs made by the current GEM build, so a rebuilt core starts afresh."""
+    import shutil
+
+    work = os.path.join(WORK, f"{name}_{solver_key()}")
+    if fresh and os.path.isdir(work):
+        shutil.rmtree(work)
+    os.makedirs(work, exist_ok=True)
+    return work
+
+
 def write_json(obj, path):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w") as f:

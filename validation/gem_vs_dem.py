@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import pickle
-import shutil
 import sys
 import time
 
@@ -144,10 +143,7 @@ def main(argv=None):
     axial_strain, steps = (0.05, 50) if quick else (0.10, 100)
     rates = (1.6e-3, 4e-4, 1e-4) if quick else (1.6e-3, 4e-4, 1e-4, 2.5e-5)
     name = "gem_vs_dem_quick" if quick else "gem_vs_dem"
-    work = os.path.join(C.WORK, f"{name}_{C.solver_key()}")
-    if args.fresh and os.path.isdir(work):
-        shutil.rmtree(work)
-    os.makedirs(work, exist_ok=True)
+    work = C.build_work_folder(name, args.fresh)
     results = os.path.join(C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
     t0 = time.perf_counter()

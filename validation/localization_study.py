@@ -25,7 +25,6 @@ validation/work/ keyed by the solver build; ``--fresh`` recomputes them.
 import argparse
 import math
 import os
-import shutil
 import sys
 import time
 
@@ -131,10 +130,7 @@ def main(argv=None):
     else:
         n, cases, axial_strain, steps = 200, [(s, 2e5) for s in (1, 2, 3, 4, 5)] + [(1, 3e5), (1, 4e5)], 0.10, 100
     name = "localization_quick" if args.quick else "localization"
-    work = os.path.join(C.WORK, f"{name}_{C.solver_key()}")
-    if args.fresh and os.path.isdir(work):
-        shutil.rmtree(work)
-    os.makedirs(work, exist_ok=True)
+    work = C.build_work_folder(name, args.fresh)
     results = os.path.join(args.results, name)
     os.makedirs(results, exist_ok=True)
 

@@ -333,10 +333,7 @@ def figures(cells, stats, ns, refs, cn, outdir):
 def main(argv=None):
     args = parse(argv)
     C.pin_solver(args.solver)
-    work = os.path.join(C.WORK, f"pcs_{C.solver_key()}")
-    if args.fresh and os.path.isdir(work):
-        shutil.rmtree(work)
-    os.makedirs(work, exist_ok=True)
+    work = C.build_work_folder("pcs", args.fresh)
     if args.one:
         n, seed, steps = C.parse_ints(args.one)
         run_cell(n, seed, args, work, steps=steps)
