@@ -23,6 +23,7 @@ from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS
                    FacetBasis, LinearForm, MeshQuad, MeshQuad2, condense, solve)
 
 from ..errors import ConvergenceError, InputError
+from ..localization import Ellipticity, ellipticity
 
 __all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL"]
 
@@ -269,6 +270,7 @@ class StepRecord:
     strain: np.ndarray          # (n_points, 3), total since the start
     stress: np.ndarray          # (n_points, 3)
     tangent: np.ndarray         # (n_points, 3, 3), the committed tangents
+    ellipticity: Ellipticity    # the loss-of-ellipticity test of those tangents, point by point
     reactions: np.ndarray       # (n_dofs,), fint - fext (nonzero on prescribed DOFs)
     fields: dict                # {name: (n_points,)}
     iterations: int             # Newton iterations (linear solves) of the step, all sub-steps
@@ -613,7 +615,7 @@ class Solver:
         lam = self.pos / self._den
         rec = StepRecord(
             step=self.step, lam=lam, u=self.u.copy(), strain=m.strain(self.u), stress=self.stress.copy(),
-            tangent=np.array(self.tangent, float), reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
+            tangent=np.array(self.tangent, float), ellipticity=ellipticity(self.tangent), reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
             iterations=self._step_iters, residuals=list(self._step_res), substeps=self._step_sub,
             cutbacks=self._step_cut, wall_time=self._wall(),
         )

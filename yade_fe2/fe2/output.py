@@ -24,7 +24,6 @@ import shutil
 
 import numpy as np
 
-from ..localization import ellipticity
 from .checkpoint import atomic_write
 
 __all__ = ["VtkSeries", "Hdf5Results", "Plots", "CellSnapshots", "LocalizationLog", "gamma_max", "element_means",
@@ -53,7 +52,7 @@ def element_means(model, values):
 def point_quantities(rec):
     """``{name: (n_points,) or (n_points, 3)}``: strain, stress, gamma_max, ellipticity,
     band_angle and the law fields."""
-    ell = ellipticity(rec.tangent)
+    ell = rec.ellipticity
     out = {"strain": rec.strain, "stress": rec.stress, "gamma_max": gamma_max(rec.strain),
            "ellipticity": ell.indicator, "band_angle": ell.band_angle}
     out.update(rec.fields)
@@ -427,7 +426,7 @@ class CellSnapshots:
 # ------------------------------------------------------------------------------ localization
 class LocalizationLog:
     """``localization.csv``: per converged step, where the points' tangents admit a shear band
-    (:func:`yade_fe2.localization.ellipticity`).
+    (``rec.ellipticity``, :func:`yade_fe2.localization.ellipticity` of the committed tangents).
 
     Columns: ``step``, ``lam``, ``lost_fraction`` (volume fraction of the points whose tangent
     lost ellipticity), ``min_ellipticity``, ``min_point`` (its Gauss point), ``band_angle_at_min``
@@ -448,7 +447,7 @@ class LocalizationLog:
         self._write()
 
     def record(self, solver, rec):
-        ell = ellipticity(rec.tangent)
+        ell = rec.ellipticity
         w = self.model.point_volumes
         lost = np.asarray(ell.lost, bool)
         k = int(np.argmin(ell.indicator))
