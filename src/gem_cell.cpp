@@ -50,6 +50,16 @@ void Cell::set_margin(double margin) {
     w_since_.setZero();
 }
 
+void Cell::set_motion(const Mat2& F_since, const MatX& w_since) {
+    if (w_since.rows() != n_ || w_since.cols() != 2)
+        throw std::invalid_argument("the fluctuation motion must be (N, 2)");
+    if (!(F_since.allFinite() && w_since.allFinite() && F_since.determinant() > 0.0))
+        throw std::invalid_argument("the motion must be finite, its deformation gradient of positive "
+                                    "determinant");
+    F_since_ = F_since;
+    w_since_ = w_since;
+}
+
 void Cell::evaluate(bool jacobian) {
     const Mat2 F = Mat2::Identity() + strain_matrix(e_);
     const double V0 = std::abs(H_.determinant()) * thickness_;

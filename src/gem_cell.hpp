@@ -128,6 +128,12 @@ public:
     // in the committed state; motion is measured from here on.
     void set_margin(double margin);
     double margin() const { return margin_; }
+    // Motion of the committed state since set_margin: the deformation gradient of the cell and
+    // every grain's fluctuation displacement (N x 2). Part of the state that a saved cell must
+    // keep, or the closing bound of its next solves would not cover that motion.
+    const Mat2& motion_gradient() const { return F_since_; }
+    const MatX& motion_fluctuation() const { return w_since_; }
+    void set_motion(const Mat2& F_since, const MatX& w_since);
 
     // Solves one step from the committed state. Components k with stress_mask[k] are driven to
     // target[k] (Pa); the others take the strain increment de[k]. de of stress-driven components

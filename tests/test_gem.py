@@ -135,12 +135,31 @@ def test_stress_is_the_love_weber_average_and_symmetric(sheared):
 def test_pickled_cell_continues_bit_for_bit(sheared):
     a = sheared.copy()
     b = pickle.loads(pickle.dumps(sheared))
-    for _ in range(2):
-        ra = a.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
-        rb = b.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
+    # The motion since the candidates were made is part of the state: without it the resumed
+    # cell's closing bound would restart at zero and miss the contacts its margin no longer covers.
+    assert np.abs(sheared._core.motion_fluctuation).max() > 0
+    assert np.array_equal(a._core.motion_fluctuation, b._core.motion_fluctuation)
+    assert np.array_equal(a._core.motion_gradient, b._core.motion_gradient)
+    for _ in range(8):
+        ra = a.step([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
+        rb = b.step([0, -2.5e-3, 0], (True, False, True), [-2e5, 0, 0])
         assert np.array_equal(ra.stress, rb.stress)
         assert np.array_equal(ra.tangent, rb.tangent)
+        assert a._core.closing_bound == b._core.closing_bound
+        assert ra.refreshes == rb.refreshes
+    assert a.refreshes == b.refreshes > sheared.refreshes
     assert np.array_equal(a.cell().centres, b.cell().centres)
+
+
+def test_state_without_motion_gets_fresh_candidates(sheared):
+    state = sheared.__getstate__()
+    del state["motion"]
+    old = GemCell.__new__(GemCell)
+    old.__setstate__(state)
+    assert old.refreshes == sheared.refreshes + 1
+    assert not np.abs(old._core.motion_fluctuation).any()
+    old.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
+    assert equilibrium_residual(old.cell()) < 1e-7
 
 
 def test_trial_restarts_from_committed_state(sheared):

@@ -287,6 +287,7 @@ class GemCell:
             "cell": self.cell(), "options": self.options, "pairs": p, "margin": self._core.margin,
             "refreshes": self.refreshes, "stress": self._stress, "predictor": np.array(self._core.predictor),
             "relax_first": bool(self._core.relax_first),
+            "motion": (np.array(self._core.motion_gradient), np.array(self._core.motion_fluctuation)),
         }
 
     def __setstate__(self, state):
@@ -294,13 +295,20 @@ class GemCell:
         self.options = state["options"]
         self._material, self._provenance = cell.material, cell.provenance
         self._strain = cell.strain
+        self.refreshes, self._stress, self._trial = state["refreshes"], state["stress"], None
         self._core = _core_cell(cell)
         p = state["pairs"]
         self._core.set_pairs(p["i"], p["j"], p["shift"], p["fn"], p["ft"], p["bonded"], p["active"])
         self._core.set_margin(state["margin"])
+        if "motion" in state:
+            self._core.set_motion(*state["motion"])
+        else:
+            # Saved without the motion since its candidates were made (before 0.1.0's state
+            # kept it): new candidates at the committed positions, so that the margin covers
+            # the motion to come.
+            self._refresh(self._core, self._base_margin())
         self._core.predictor = state["predictor"]
         self._core.relax_first = bool(state.get("relax_first", False))  # absent in older states
-        self.refreshes, self._stress, self._trial = state["refreshes"], state["stress"], None
 
     # -- candidates ---------------------------------------------------------------------------
     def _refresh(self, core, margin):
