@@ -242,7 +242,8 @@ void Cell::set_path_reference() {
     ref_l_.resize(m, 2);
     for (std::size_t c = 0; c < m; ++c) {
         const Pair& p = pairs_[c];
-        ref_l_.row(c) = (F * committed_branch(p) + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i)).transpose();
+        const Vec2 l = F * committed_branch(p) + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i);
+        ref_l_.row(c) = l.transpose();
     }
     ref_q_.resize(n_);
     for (int a = 0; a < n_; ++a) ref_q_[a] = du_[3 * a + 2];
@@ -419,7 +420,8 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         const int* outer = pattern.outerIndexPtr();
         const int* inner = pattern.innerIndexPtr();
         auto slot = [&](int row, int col) {
-            return static_cast<int>(std::lower_bound(inner + outer[col], inner + outer[col + 1], row) - inner);
+            const int* column = inner + outer[col];
+            return static_cast<int>(std::lower_bound(column, inner + outer[col + 1], row) - inner);
         };
         sf.slots.resize(pairs_.size());
         for (std::size_t c = 0; c < pairs_.size(); ++c) {

@@ -254,8 +254,9 @@ private:
     // The stiffness pattern and factorization of the solves of one step (from commit to
     // commit): the pattern holds every pair loaded in them, and after a converged solve the
     // factorization is that of its final state or of one next to it (Newton's last iterate, or
-    // the step's previous trial, on which the final tangent was refined). Not part of the state: a copy, a new step and
-    // new pairs start without it, so results do not depend on which solves a process has made.
+    // the step's previous trial, on which the final tangent was refined). Not part of the
+    // state: a copy, a new step and new pairs start without it, so results do not depend on
+    // which solves a process has made.
     struct StepFactorization {
         SparseLU lu;
         SpMat pattern;

@@ -212,6 +212,13 @@ def write_json_atomic(obj, path):
     os.replace(path + ".tmp", path)
 
 
+def runs_time_text(run_times, t0):
+    """The compute time of a study's FE² runs (each run's own clock, its resumes included) and of
+    this invocation (which only redoes what is not done yet), as text."""
+    return (f"runs' wall time {sum(run_times):.0f} s in all (each run's own clock, resumes included; "
+            f"this invocation {time.perf_counter() - t0:.0f} s)")
+
+
 def finish_study(result, path, md, script, argv, t0):
     """Complete a study's ``result`` with its wall time, machine and command line, write it to
     ``path`` (atomically), log the markdown ``md`` and return the result."""

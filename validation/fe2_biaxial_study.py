@@ -149,8 +149,8 @@ def main(argv=None):
              f"{args.workers} worker processes; "
              f"{C.fe2_builds_text({f'{s3 / 1e6:g} MPa': r['out'] for s3, r in runs.items()})}; "
              f"{time.strftime('%Y-%m-%d %H:%M')}, "
-             f"{os.cpu_count()} cores; study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what "
-             "they redid). The paper uses a finer mesh and 200-grain cells.", "",
+             f"{os.cpu_count()} cores; {C.runs_time_text([r['summary']['wall_time'] for r in runs.values()], t0)}. "
+             "The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
                          "steps done", "Newton iterations", "wall [s]", "followed steps",
                          "first loss of ellipticity at ε_y [%] (band angle; share of the specimen lost: max, end)"]

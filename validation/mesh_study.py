@@ -100,7 +100,7 @@ def main(argv=None):
                 else f"one {grains}-grain GEM cell (seed 1) at every Gauss point, ")
              + f"{100 * strain:g} % in {steps} steps; "
              f"{C.fe2_builds_text({m: r['out'] for m, r in runs.items()})}; {time.strftime('%Y-%m-%d %H:%M')}; "
-             f"study wall time {time.perf_counter() - t0:.0f} s (resumed runs count only what they redid).", "",
+             f"{C.runs_time_text([r['wall_time'] for r in record.values()], t0)}.", "",
              C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to ε_y = 1 %",
                          "the same up to the peak", "band contrast (end)",
                          "first loss of ellipticity at ε_y [%] (band angle; share lost: max, end)",
