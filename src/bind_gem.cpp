@@ -77,6 +77,8 @@ void bind_gem(py::module_& m) {
         .def_readwrite("ptc_mass", &gem::SolveOptions::ptc_mass)
         .def_readwrite("ptc_reject", &gem::SolveOptions::ptc_reject)
         .def_readwrite("ptc_max_move", &gem::SolveOptions::ptc_max_move)
+        .def_readwrite("newton_max_move", &gem::SolveOptions::newton_max_move)
+        .def_readwrite("max_closing", &gem::SolveOptions::max_closing)
         .def_readwrite("ptc_stall", &gem::SolveOptions::ptc_stall)
         .def_readwrite("relax_steps", &gem::SolveOptions::relax_steps)
         .def_readwrite("relax_tol", &gem::SolveOptions::relax_tol)

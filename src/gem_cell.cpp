@@ -508,6 +508,17 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         VecX d_u(ndof);
         Vec3 d_e;
         newton_step(mask, d_u, d_e);
+        // A grain held by next to nothing (a grazing or sliding contact, the regularization)
+        // can get an arbitrarily long step, and the line search would accept it once the grain
+        // has left its contacts: the step is shortened so that no grain moves further than
+        // newton_max_move mean radii.
+        double move = 0.0;
+        for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+        const double max_move = opts.newton_max_move * (n_ ? r_.mean() : 1.0);
+        if (move > max_move) {
+            d_u *= max_move / move;
+            d_e *= max_move / move;
+        }
         const VecX du_old = du_;
         const Vec3 e_old = e_;
         const double merit_old = merit + rs * rs;
@@ -858,6 +869,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         rep.message = "no equilibrium within " + std::to_string(rep.iterations - rep.damped_iterations) +
                       " Newton and " + std::to_string(rep.damped_iterations) +
                       " pseudo-transient iterations";
+    }
+    if (ok && closing_bound_ > opts.max_closing) {
+        // Its contacts are not all known: candidates that cover them would be too many.
+        ok = false;
+        rep.converged = false;
+        rep.message = "grains moved beyond the largest candidate margin";
     }
     rep.residual = rf;
     rep.stress_residual = rs;

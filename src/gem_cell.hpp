@@ -29,6 +29,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -89,6 +90,10 @@ struct SolveOptions {
     double ptc_mass = 8.0;      // pseudo mass of every degree of freedom [kn + kt]
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
+    double newton_max_move = 1.0;  // largest grain move of one Newton step [mean radii]
+    double max_closing = std::numeric_limits<double>::infinity();  // a converged state whose
+                                // pairs may have closed more since the candidates were made
+                                // (closing bound, m) fails: no refresh may widen them so far
     int ptc_stall = 10;         // steps without a new low residual before tau restarts
     int relax_steps = 3000;     // explicit relaxation steps where Newton stalls (0: none)
     double relax_tol = 1e-4;    // relative unbalanced force at which the relaxation hands over

@@ -1,5 +1,6 @@
 """GEM cell solver: closed-form lattice moduli, finite-difference tangents, contact limits,
 equilibrium checked independently, mixed control, restart and errors."""
+import dataclasses
 import math
 import os
 import pickle
@@ -9,6 +10,7 @@ import pytest
 
 from yade_fe2 import ConvergenceError, InputError, Material
 from yade_fe2.cell import Cell
+from yade_fe2.collider import direct_pairs
 from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual
 from yade_fe2.gem_law import GemLaw
 
@@ -160,6 +162,34 @@ def test_state_without_motion_gets_fresh_candidates(sheared):
     assert not np.abs(old._core.motion_fluctuation).any()
     old.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
     assert equilibrium_residual(old.cell()) < 1e-7
+
+
+def missing_contacts(gem):
+    """Overlapping pairs of the committed state that are not among the core's candidates (a
+    direct search over image shifts, independent of YADE's collider)."""
+    core = gem._core
+    x, H, r = np.array(core.centres), np.array(core.hsize), np.array(core.radii)
+    i, j, s = direct_pairs(H, x, r, 0.0)
+    touching = np.linalg.norm(x[j] + s @ H.T - x[i], axis=1) < r[i] + r[j]
+    p = core.pairs()
+    known = set(zip(p["i"], p["j"], map(tuple, np.asarray(p["shift"]))))
+    return [k for k in zip(i[touching], j[touching], map(tuple, s[touching])) if k not in known]
+
+
+def test_no_state_is_accepted_beyond_the_largest_margin(sheared):
+    """With max_margin = margin no refresh may widen the candidates: once grains may have closed
+    a margin since the candidates were made, the step fails, instead of returning a state whose
+    contacts were not all checked; every state accepted before has all its contacts among the
+    candidates."""
+    gem = sheared.copy()
+    gem.options = dataclasses.replace(gem.options, max_margin=gem.options.margin, max_cuts=2)
+    steps = 0
+    with pytest.raises(ConvergenceError, match="candidate margin"):
+        for steps in range(300):
+            gem.step([0, -2e-4, 0], (True, False, True), [-2e5, 0, 0])
+            assert gem._core.closing_bound <= gem._core.margin
+            assert missing_contacts(gem) == []
+    assert steps > 0
 
 
 def test_trial_restarts_from_committed_state(sheared):

@@ -93,7 +93,8 @@ class SolverOptions:
         a candidate; candidates are refreshed once grains may have closed it.
     max_margin : float
         Largest margin (mean diameters) a refresh may widen it to when grains move far in one
-        solve (a collapse past the peak); a solve that needs more fails.
+        solve (a collapse past the peak); a solve that needs more fails, converged or not (its
+        contacts would not all be known), and the step is cut.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
     reuse_iter : int
@@ -346,6 +347,7 @@ class GemCell:
         opts = self.options.core()
         opts.max_iter = self.options.max_iter * 2 ** min(depth, 4)
         max_margin = self.options.max_margin * 2.0 * float(np.mean(self._core.radii))
+        opts.max_closing = max_margin
         for _ in range(6):
             rep = core.solve(de, mask, target, opts)
             result.iterations += rep.iterations
