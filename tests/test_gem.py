@@ -192,6 +192,21 @@ def test_no_state_is_accepted_beyond_the_largest_margin(sheared):
     assert steps > 0
 
 
+def test_capped_newton_steps_reach_the_same_equilibrium(sheared):
+    """No Newton step moves a grain further than newton_max_move mean radii (a grain held by
+    next to nothing would otherwise be thrown arbitrarily far); where the cap stops Newton, the
+    continuation takes the cell to the same equilibrium."""
+    opts = sheared.options.core()
+    de, mask, target = np.array([0, -1e-3, 0]), [True, False, True], np.array([-2e5, 0, 0])
+    free = sheared._core.copy()
+    assert free.solve(de, mask, target, opts).damped_iterations == 0
+    opts.newton_max_move = 1e-9
+    capped = sheared._core.copy()
+    rep = capped.solve(de, mask, target, opts)
+    assert rep.converged and rep.damped_iterations > 0
+    assert np.abs(np.array(capped.stress) - free.stress).max() < 1e-7 * np.abs(free.stress).max()
+
+
 def test_trial_restarts_from_committed_state(sheared):
     gem = sheared.copy()
     first = gem.trial([0, -5e-4, 0]).stress
