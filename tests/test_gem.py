@@ -10,8 +10,7 @@ import pytest
 
 from yade_fe2 import ConvergenceError, InputError, Material
 from yade_fe2.cell import Cell
-from yade_fe2.collider import direct_pairs
-from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual
+from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual, unloaded_overlaps
 from yade_fe2.gem_law import GemLaw
 
 
@@ -164,16 +163,15 @@ def test_state_without_motion_gets_fresh_candidates(sheared):
     assert equilibrium_residual(old.cell()) < 1e-7
 
 
-def missing_contacts(gem):
-    """Overlapping pairs of the committed state that are not among the core's candidates (a
-    direct search over image shifts, independent of YADE's collider)."""
-    core = gem._core
-    x, H, r = np.array(core.centres), np.array(core.hsize), np.array(core.radii)
-    i, j, s = direct_pairs(H, x, r, 0.0)
-    touching = np.linalg.norm(x[j] + s @ H.T - x[i], axis=1) < r[i] + r[j]
-    p = core.pairs()
-    known = set(zip(p["i"], p["j"], map(tuple, np.asarray(p["shift"]))))
-    return [k for k in zip(i[touching], j[touching], map(tuple, s[touching])) if k not in known]
+def test_unloaded_overlaps_finds_a_contact_the_solver_did_not_see(sheared):
+    cell = sheared.cell()
+    assert len(unloaded_overlaps(cell)[0]) == 0
+    c = cell.contacts
+    k = int(np.argmin(c.fn))  # the most compressed contact, dropped from the file
+    keep = np.arange(len(c.fn)) != k
+    cell.contacts = type(c)(c.i[keep], c.j[keep], c.shift[keep], c.fn[keep], c.ft[keep], c.bonded[keep])
+    i, j, s = unloaded_overlaps(cell)
+    assert len(i) == 1 and {int(i[0]), int(j[0])} == {int(c.i[k]), int(c.j[k])}
 
 
 def test_no_state_is_accepted_beyond_the_largest_margin(sheared):
@@ -188,7 +186,7 @@ def test_no_state_is_accepted_beyond_the_largest_margin(sheared):
         for steps in range(300):
             gem.step([0, -2e-4, 0], (True, False, True), [-2e5, 0, 0])
             assert gem._core.closing_bound <= gem._core.margin
-            assert missing_contacts(gem) == []
+            assert len(unloaded_overlaps(gem.cell())[0]) == 0
     assert steps > 0
 
 

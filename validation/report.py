@@ -236,11 +236,19 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
     9 % above it, at 2.75 % against 1.40 % (specimen_dem/table.md, rerun: the DEM specimen
     anew, the same to the digit). Coarser FE² meshes overestimate the DEM peak more (1.38–1.63×);
-    8 × 16 with 50-grain cells 1.24×, with random cells 0.376/0.310 = 1.21×. The DEM specimen
+    8 × 16 with 50-grain cells 1.24×, with random cells 0.377/0.310 = 1.21×. The DEM specimen
     forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
-    (8 × 16, identical cells; 1.57 with random cells, whose 8 × 16 run stops in its last step
-    when one cell cannot be brought to equilibrium) against the DEM's 3.71, although their cells
-    admit bands from 0.75–1.25 % on.
+    (8 × 16, identical cells; 1.43 with random cells, whose 8 × 16 run, rerun on build
+    bfd53aceac, stops at 2.5 % after its peak, when diverging macro Newton iterates give one
+    cell a 35 % shear increment in a 1/64 sub-step) against the DEM's 3.71, although their cells
+    admit bands from 0.75–1.25 % on. The run it replaces, which reached 3.75 %, had accepted
+    cells whose grains had moved beyond their candidate pairs (up to 5 of 512 cells with no
+    stress but overlapping grains from its step 13 on; the same peak to 0.2 %).
+    audit_fe2_cells.py checks every FE² run kept in validation/work/ (20 runs): no committed cell
+    of a last checkpoint has an overlapping pair without a contact (a direct search over image
+    shifts), and no Gauss point of any step has lost its stress but one, a real one (the 4 × 8 /
+    200-grain / 0.2 MPa run's point 16 at 5 %: −5 / −8 kPa, with all 280 of its overlapping
+    pairs loaded).
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
     before the peak (5 and 10 steps to 0.5 and 1 %), ours is 16.7× (bench_fe2.py; 10.4× in a
     run two hours earlier on the previous build, where the peer's step took 14.7 s against
@@ -277,6 +285,7 @@ EXISTING = (
     ("mesh_study.py --meshes 1x2,2x4,4x8,8x16", ("mesh_study", "table.md")),
     ("mesh_study.py --heterogeneous --meshes 1x2,2x4,4x8,8x16", ("mesh_study_heterogeneous", "table.md")),
     ("specimen_dem_study.py", ("specimen_dem", "table.md")),
+    ("audit_fe2_cells.py", ("audit_fe2_cells.md",)),
 )
 
 

@@ -45,7 +45,7 @@ import numpy as np
 
 from . import _core
 from .cell import Cell, Contacts
-from .collider import canonical, candidate_pairs
+from .collider import canonical, candidate_pairs, direct_pairs
 from .errors import ConvergenceError, InputError
 
 
@@ -477,3 +477,26 @@ def equilibrium_residual(cell: Cell):
     np.add.at(total[:, 2], c.i, c.ft)
     np.add.at(total[:, 2], c.j, c.ft)
     return float(np.abs(total).max() / np.mean(np.hypot(c.fn, c.ft)))
+
+
+def unloaded_overlaps(cell: Cell, rtol: float = 1e-9):
+    """Pairs of grains that overlap in ``cell`` but carry no contact in ``cell.contacts``.
+
+    An independent check of a cell file (a direct search over image shifts, not the solver's
+    candidates): at equilibrium every overlapping pair is a loaded contact, so a non-empty
+    result means the state was solved without seeing those pairs. Overlaps below ``rtol`` times
+    the sum of the radii (round-off of the recomputed positions) are not counted. Returns
+    ``(i, j, shift)``.
+    """
+    H, x, r = cell.hsize, cell.centres, cell.radii
+    i, j, s = direct_pairs(H, x, r, 0.0)
+    reach = r[i] + r[j]
+    overlap = np.linalg.norm(x[j] + s @ H.T - x[i], axis=1) < (1.0 - rtol) * reach
+    i, j, s = i[overlap], j[overlap], s[overlap]
+    c = cell.contacts
+    ci, cj, cs = canonical(c.i, c.j, c.shift)
+    loaded = {(a, b, u, v) for a, b, (u, v) in zip(ci.tolist(), cj.tolist(), cs.tolist())}
+    unseen = np.array([(a, b, u, v) not in loaded for a, b, (u, v) in zip(i.tolist(), j.tolist(), s.tolist())],
+                      bool).reshape(-1)
+    return i[unseen], j[unseen], s[unseen]
+
