@@ -114,7 +114,7 @@ void bind_gem(py::module_& m) {
         .def_property_readonly("margin", &gem::Cell::margin)
         .def_property_readonly("motion_gradient", &gem::Cell::motion_gradient)
         .def_property_readonly("motion_fluctuation", &gem::Cell::motion_fluctuation)
-        .def("set_motion", &gem::Cell::set_motion, py::arg("strain"), py::arg("fluctuation"))
+        .def("set_motion", &gem::Cell::set_motion, py::arg("gradient"), py::arg("fluctuation"))
         .def("solve", &gem::Cell::solve, py::arg("de"), py::arg("stress_mask"), py::arg("target"),
              py::arg("options"), py::call_guard<py::gil_scoped_release>())
         .def("commit", &gem::Cell::commit)

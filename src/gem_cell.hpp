@@ -28,8 +28,8 @@
 #include <Eigen/Sparse>
 #include <array>
 #include <cstdint>
-#include <memory>
 #include <limits>
+#include <memory>
 #include <string>
 #include <vector>
 

@@ -304,9 +304,8 @@ class GemCell:
         if "motion" in state:
             self._core.set_motion(*state["motion"])
         else:
-            # Saved without the motion since its candidates were made (before 0.1.0's state
-            # kept it): new candidates at the committed positions, so that the margin covers
-            # the motion to come.
+            # A state saved before the motion since its candidates were made was kept: new
+            # candidates at the committed positions, so that the margin covers what comes.
             self._refresh(self._core, self._base_margin())
         self._core.predictor = state["predictor"]
         self._core.relax_first = bool(state.get("relax_first", False))  # absent in older states
