@@ -259,9 +259,11 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     the peer), but **0.52× over the peer's whole path (100 steps to 10 %; 0.35× against the
     earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
     of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.4× as long as the DEM curve
-    of the same pre-peak accuracy (8.6 s against 6.2 s; 2.0× before the near-pair evaluation,
-    on either machine); before the peak GEM is about 3× faster (goal: 10× faster overall).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
+    of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
+    same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
+    2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
+    faster overall).
 
 """
 
