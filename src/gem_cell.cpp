@@ -500,6 +500,12 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         free_rotation_steps(d_u, d_e);
         return Chat;
     };
+    // The largest grain displacement of a step d_u.
+    auto largest_move = [&](const VecX& d_u) {
+        double move = 0.0;
+        for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+        return move;
+    };
     // One Newton iteration on the unbalanced forces and the stress errors of `mask`, with
     // backtracking; false if no step length reduces the residual (state left unchanged).
     auto newton_iteration = [&](const std::array<bool, 3>& mask) {
@@ -512,8 +518,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         // can get an arbitrarily long step, and the line search would accept it once the grain
         // has left its contacts: the step is shortened so that no grain moves further than
         // newton_max_move mean radii.
-        double move = 0.0;
-        for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+        const double move = largest_move(d_u);
         const double max_move = opts.newton_max_move * (n_ ? r_.mean() : 1.0);
         if (move > max_move) {
             d_u *= max_move / move;
@@ -570,8 +575,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             double norm_new = norm;
             if (factorize(mass / tau)) {
                 newton_step(mask, d_u, d_e, mass / tau / (law_.kn + law_.kt));
-                double move = 0.0;
-                for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+                const double move = largest_move(d_u);
                 if (move <= max_move) {
                     const VecX du_old = du_;
                     const Vec3 e_old = e_;
@@ -723,8 +727,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             VecX d_u(ndof);
             Vec3 d_e;
             newton_step(stress_mask, d_u, d_e);
-            double move = 0.0;
-            for (int a = 0; a < n_; ++a) move = std::max(move, d_u.segment<2>(3 * a).norm());
+            const double move = largest_move(d_u);
             if (move > max_move) break;
             du_ += d_u;
             e_ += d_e;

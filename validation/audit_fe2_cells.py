@@ -35,8 +35,7 @@ def audit(folder):
     ck = load_checkpoint(os.path.join(folder, "checkpoint.pkl"))
     bad_points, unseen, overlaps = [], 0, 0
     for k, state in enumerate(ck["points"]):
-        law = pickle.loads(state) if isinstance(state, bytes) else state
-        cell = law.gem.cell()
+        cell = pickle.loads(state).gem.cell()
         n = len(unloaded_overlaps(cell)[0])
         overlaps += len(cell.contacts.fn) + n
         unseen += n
@@ -53,7 +52,7 @@ def audit(folder):
             "unseen_overlaps": unseen, "overlaps": overlaps, "low_stress_points": low}
 
 
-def main(argv=None):
+def main():
     runs = sorted(os.path.dirname(p) for p in glob.glob(os.path.join(C.WORK, "**", "checkpoint.pkl"), recursive=True)
                   if os.path.exists(os.path.join(os.path.dirname(p), "results.h5")))
     record, rows = {}, []

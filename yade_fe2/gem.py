@@ -323,11 +323,8 @@ class GemCell:
         fn, ft = np.zeros(len(keys)), np.zeros(len(keys))
         bonded, act = np.zeros(len(keys), bool), np.zeros(len(keys), bool)
         if len(keys_old):
-            view = lambda k: np.ascontiguousarray(k).view([("", k.dtype)] * 4).ravel()
-            idx = np.searchsorted(view(keys), view(keys_old))
-            keep = active | np.asarray(old["bonded"], bool)
-            found = (idx < len(keys)) & keep
-            found[found] = (keys[idx[found]] == keys_old[found]).all(axis=1)
+            idx, found = _find_pairs(keys, keys_old)
+            found &= active | np.asarray(old["bonded"], bool)
             fn[idx[found]], ft[idx[found]] = old["fn"][found], old["ft"][found]
             bonded[idx[found]] = np.asarray(old["bonded"], bool)[found]
             act[idx[found]] = active[found]
@@ -458,6 +455,18 @@ class GemCell:
         }
 
 
+def _find_pairs(keys, query):
+    """Where the rows ``(i, j, sx, sy)`` of ``query`` are in ``keys`` (sorted unique rows, as
+    ``np.unique(..., axis=0)`` gives): ``(idx, found)``, ``keys[idx[found]] == query[found]``."""
+    keys = np.ascontiguousarray(keys, np.int64).reshape(-1, 4)
+    query = np.ascontiguousarray(query, np.int64).reshape(-1, 4)
+    view = lambda k: k.view([("", k.dtype)] * 4).ravel()
+    idx = np.searchsorted(view(keys), view(query))
+    found = idx < len(keys)
+    found[found] = (keys[idx[found]] == query[found]).all(axis=1)
+    return idx, found
+
+
 def equilibrium_residual(cell: Cell):
     """Relative unbalanced force of a cell's stored contact forces (max over grains / mean force).
 
@@ -493,9 +502,7 @@ def unloaded_overlaps(cell: Cell, rtol: float = 1e-9):
     overlap = np.linalg.norm(x[j] + s @ H.T - x[i], axis=1) < (1.0 - rtol) * reach
     i, j, s = i[overlap], j[overlap], s[overlap]
     c = cell.contacts
-    ci, cj, cs = canonical(c.i, c.j, c.shift)
-    loaded = {(a, b, u, v) for a, b, (u, v) in zip(ci.tolist(), cj.tolist(), cs.tolist())}
-    unseen = np.array([(a, b, u, v) not in loaded for a, b, (u, v) in zip(i.tolist(), j.tolist(), s.tolist())],
-                      bool).reshape(-1)
+    loaded = np.unique(np.column_stack(canonical(c.i, c.j, c.shift)).reshape(-1, 4), axis=0)
+    unseen = ~_find_pairs(loaded, np.column_stack([i, j, s]))[1]
     return i[unseen], j[unseen], s[unseen]
 
