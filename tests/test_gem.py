@@ -174,20 +174,26 @@ def test_unloaded_overlaps_finds_a_contact_the_solver_did_not_see(sheared):
     assert len(i) == 1 and {int(i[0]), int(j[0])} == {int(c.i[k]), int(c.j[k])}
 
 
+STALE_STEPS = 90  # the candidates are made again after steps 58 and 84
+
+
 def test_no_state_is_accepted_beyond_the_largest_margin(sheared):
-    """With max_margin = margin no refresh may widen the candidates: once grains may have closed
-    a margin since the candidates were made, the step fails, instead of returning a state whose
-    contacts were not all checked; every state accepted before has all its contacts among the
-    candidates."""
+    """With max_margin = margin no refresh may widen the candidates. Where the motion of earlier
+    steps since the candidates were made takes the grains to the margin, the candidates are made
+    again at the committed state and the step goes on (the old rule failed there); where one step
+    alone moves grains beyond it, the step fails instead of returning a state whose contacts were
+    not all checked. Every state accepted has all its contacts among the candidates."""
     gem = sheared.copy()
     gem.options = dataclasses.replace(gem.options, max_margin=gem.options.margin, max_cuts=2)
-    steps = 0
-    with pytest.raises(ConvergenceError, match="candidate margin"):
-        for steps in range(300):
-            gem.step([0, -2e-4, 0], (True, False, True), [-2e5, 0, 0])
-            assert gem._core.closing_bound <= gem._core.margin
-            assert len(unloaded_overlaps(gem.cell())[0]) == 0
-    assert steps > 0
+    refreshes = gem.refreshes
+    for _ in range(STALE_STEPS):
+        gem.step([0, -2e-4, 0], (True, False, True), [-2e5, 0, 0])
+        assert gem._core.closing_bound <= gem._core.margin
+        assert len(unloaded_overlaps(gem.cell())[0]) == 0
+    assert gem.refreshes >= refreshes + 2
+    gem.options = dataclasses.replace(gem.options, margin=0.01, max_margin=0.01)
+    with pytest.raises(ConvergenceError, match="beyond the largest candidate margin"):
+        gem.step([0, -1e-3, 0], (True, False, True), [-2e5, 0, 0])
 
 
 def test_capped_newton_steps_reach_the_same_equilibrium(sheared):

@@ -336,6 +336,10 @@ class GemCell:
     def _solve_once(self, core, de, mask, target, result, depth=0):
         """One solve from ``core``'s committed state, refreshing candidates if needed.
 
+        A solve whose grains move beyond the largest margin fails only if the candidates were
+        made at the committed state; otherwise the motion of earlier steps since they were made
+        counts in it (27 % stretch on one FE² cell past the peak), and they are made again there.
+
         After ``depth`` step cuts the iteration budget is ``2**depth`` times larger (at most 16
         times): a cut that still fails usually starts from a state that must collapse to the
         next stable one, a long pseudo-transient path whatever the increment.
@@ -353,7 +357,7 @@ class GemCell:
             result.dissipative_steps += rep.dissipative_steps
             result.residual = rep.residual
             bound = core.closing_bound
-            if not rep.needs_refresh or bound > max_margin:
+            if not rep.needs_refresh or (bound > max_margin and _fresh(core)):
                 return rep
             self._refresh(core, min(max(self._base_margin(), 2.0 * bound), max_margin))
             result.refreshes += 1
@@ -453,6 +457,11 @@ class GemCell:
             "fn": np.array(core.trial_fn), "ft": np.array(core.trial_ft),
             "i": p["i"], "j": p["j"], "shift": p["shift"],
         }
+
+
+def _fresh(core):
+    """Whether the candidates of ``core`` were made at its committed state (no motion since)."""
+    return np.array_equal(core.motion_gradient, np.eye(2)) and not np.any(core.motion_fluctuation)
 
 
 def _find_pairs(keys, query):
