@@ -215,6 +215,62 @@ def test_points_follow_from_a_higher_floor_at_the_smallest_sub_step(tmp_path):
     np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
 
 
+class Arctan(HyperbolicElastic):
+    """σ_xx = -σ3 + S atan(x), x = (ε_xx + ε_yy²/0.05) / 1e-3, other components elastic: on smooth
+    platens the lateral equilibrium is Newton's method on atan, which from x = 2 (the linear
+    predictor of a 1 % step) overshoots to x = -3.5 and diverges. Beyond |x| = 3 the law fails
+    (``beyond = "fail"``, as a cell that cannot reach equilibrium) or stiffens a thousandfold
+    (``"stiff"``)."""
+
+    beyond = "fail"
+    S, W = 2e5, 1e-3
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, 1e20, stress0=isotropic_stress(S3))
+
+    def response(self, strain):
+        stress, tangent = super().response(strain)
+        x = (strain[0] + strain[1] ** 2 / 0.05) / self.W
+        dx = np.array([1.0, 2.0 * strain[1] / 0.05, 0.0]) / self.W
+        stress[0], tangent[0] = -S3 + self.S * math.atan(x), self.S / (1.0 + x * x) * dx
+        if abs(x) > 3 and self.beyond == "stiff":
+            stress[0] += 1e3 * self.S * (x - math.copysign(3.0, x))
+            tangent[0] += 1e3 * self.S * dx
+        return stress, tangent
+
+    def trial(self, dstrain):
+        x = (self.strain[0] + dstrain[0] + (self.strain[1] + dstrain[1]) ** 2 / 0.05) / self.W
+        if abs(x) > 3 and self.beyond == "fail":
+            raise ConvergenceError(f"x = {x:.3g} beyond 3", residual=math.inf)
+        return super().trial(dstrain)
+
+
+@pytest.mark.parametrize("beyond", ["fail", "stiff"])
+def test_line_search_halves_corrections_that_fail_a_point_or_blow_up_the_residual(tmp_path, beyond):
+    """Plain Newton (line_search=0) cannot do the 1 % step of Arctan: the correction from x = 2
+    reaches x = -3.5, where a point fails (the step is cut back) or the unbalanced force grows 490 times
+    (then Newton diverges and the step is cut back). With the line search the correction is
+    halved once (to x = -0.77) and the step converges without a cutback, to the same state as the
+    cut-back run: lateral equilibrium, ε_xx = -ε_yy²/0.05."""
+    from yade_fe2.curves import read_curve
+
+    kw = dict(axial_strain=0.01, steps=1, mesh="1x1", smooth=True, vtk=False, hdf5=False, plots=False,
+              save_cells="none")
+    Arctan.beyond = beyond
+    try:
+        plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, line_search=0, **kw)
+        out = run_biaxial(str(tmp_path / "search"), factory=Arctan, **kw)
+    finally:
+        Arctan.beyond = "fail"
+    assert plain["cutbacks"] >= 1 and plain["backtracks"] == 0
+    assert out["cutbacks"] == 0 and out["backtracks"] == 1
+    a, b = read_curve(str(tmp_path / "search" / "curve.csv")), read_curve(str(tmp_path / "plain" / "curve.csv"))
+    assert a["residual"][-1] <= 1e-6
+    np.testing.assert_allclose(a["sxx"], -S3, rtol=1e-5)
+    np.testing.assert_allclose(a["exx"][-1], -0.01 ** 2 / 0.05, rtol=1e-4)
+    np.testing.assert_allclose([a["exx"][-1], a["syy"][-1]], [b["exx"][-1], b["syy"][-1]], rtol=1e-4)
+
+
 def test_point_sets_roll_back_to_their_snapshot():
     """snapshot() keeps the committed laws; rollback() returns to them after further commits."""
     from yade_fe2.fe2.points import ProcessPoints

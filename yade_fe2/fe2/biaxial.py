@@ -37,7 +37,7 @@ from ..curves import CurveWriter, derived
 from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, Model
+from .model import ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, Model
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
@@ -324,7 +324,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
-                follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
+                follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -359,6 +359,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         ``last_followed_steps``);
         ``accept_tol`` (off by default) accepts a stalled iterate whose residual is at most it;
         such steps keep that residual in ``curve.csv`` and are counted as ``loose_steps``.
+    line_search : int
+        Largest number of halvings of a Newton correction that makes a cell fail or multiplies
+        the residual more than tenfold (default 4, 0: none); halvings counted as ``backtracks``.
 
     Returns
     -------
@@ -402,6 +405,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     if last_follow_tol != LAST_FOLLOW_TOL:
         # only then: a run stopped before this limit existed resumes as if it had had it (see Solver)
         config["last_follow_tol"] = last_follow_tol
+    if line_search != LINE_SEARCH:
+        config["line_search"] = line_search  # likewise
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
@@ -424,7 +429,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                          resume=resume, config=config, observers=observers, tol=tol,
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
                          accept_tol=accept_tol, follow_tol=follow_tol,
-                         last_follow_tol=last_follow_tol)
+                         last_follow_tol=last_follow_tol, line_search=line_search)
     if solver is None:
         return None
     rows = curve.rows
@@ -444,6 +449,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "loose_steps": solver.loose_steps,
         "followed_steps": solver.followed_steps,
         "last_followed_steps": solver.last_followed_steps,
+        "backtracks": solver.backtracks,
         "points": model.n_points,
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),

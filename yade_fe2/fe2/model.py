@@ -25,7 +25,8 @@ from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS
 from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
-__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL"]
+__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
+           "BACKTRACK_GROWTH"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
@@ -35,6 +36,10 @@ FOLLOW_TOL = 1e-3
 #: default limit that replaces FOLLOW_TOL at the smallest sub-step, where a stall would stop the
 #: run (:class:`Solver`)
 LAST_FOLLOW_TOL = 3e-2
+#: default largest number of halvings of a Newton correction (:class:`Solver`)
+LINE_SEARCH = 4
+#: a Newton correction is halved when it multiplies the residual by more than this (:class:`Solver`)
+BACKTRACK_GROWTH = 10.0
 
 #: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
 ELEMENTS = {
@@ -314,6 +319,19 @@ class Solver:
     earlier version resumes as if it had run with it. Such sub-steps are also counted in
     :attr:`last_followed_steps` and logged as warnings.
 
+    Newton corrections are damped by backtracking: where the iterate a correction leads to makes
+    a point fail (a cell that cannot reach equilibrium, raising :class:`ConvergenceError`) or
+    multiplies the unbalanced force (the norm of the free DOFs' residual force; the relative
+    residual cannot show it, its reference force grows too) by more than ``backtrack_growth``,
+    the correction is halved and the points are solved again, up to ``line_search`` times (the
+    last try is kept whatever its residual; a point failing there fails the iteration as
+    before). Past the peak a full correction can hand a cell a strain increment far beyond the
+    step's (35 % shear in a 1/64 sub-step of 0.25 % axial strain on the heterogeneous 8 × 16
+    run), from which a 50-grain cell ends at -4.3 MPa. A step in which no correction fails a
+    point or multiplies the unbalanced force by more than ``backtrack_growth`` goes exactly as
+    without the search. Every solve of the points counts as an iteration; halvings are counted
+    in :attr:`backtracks`.
+
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
     ``accept_tol``, or else the best iterate of the step, solved again, if its new residual is:
@@ -344,6 +362,10 @@ class Solver:
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
+    line_search : int
+        Largest number of halvings of one Newton correction (see above; default 4, 0: none).
+    backtrack_growth : float
+        Residual growth factor (> 1) above which a correction is halved (default 10).
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
@@ -356,7 +378,8 @@ class Solver:
 
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
-                 accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL):
+                 accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
+                 line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -382,6 +405,14 @@ class Solver:
         self.last_follow_tol = None if last_follow_tol is None else float(last_follow_tol)
         self.followed_steps = 0
         self.last_followed_steps = 0
+        if not (isinstance(line_search, (int, np.integer)) and 0 <= line_search <= 30):
+            raise InputError(f"line_search must be an integer in 0..30 (halvings of a Newton correction), "
+                             f"got {line_search!r}")
+        self.line_search = int(line_search)
+        if not (isinstance(backtrack_growth, (int, float, np.number)) and backtrack_growth > 1):
+            raise InputError(f"backtrack_growth must be a number > 1, got {backtrack_growth!r}")
+        self.backtrack_growth = float(backtrack_growth)
+        self.backtracks = 0
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -425,6 +456,7 @@ class Solver:
             "loose_steps": self.loose_steps,
             "followed_steps": self.followed_steps,
             "last_followed_steps": self.last_followed_steps,
+            "backtracks": self.backtracks,
         }
 
     def _restore(self, s):
@@ -434,6 +466,7 @@ class Solver:
         self.loose_steps = s.get("loose_steps", 0)
         self.followed_steps = s.get("followed_steps", 0)
         self.last_followed_steps = s.get("last_followed_steps", 0)
+        self.backtracks = s.get("backtracks", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -502,8 +535,30 @@ class Solver:
             fint = m.internal_force(stress)
             return stress, tangent, fint, self._residual(fint, fext, self._free)
 
+        def unbalanced(fint):
+            return float(np.linalg.norm((fint - fext)[self._free]))
+
         def newton_update(tangent, fint):
-            return u + self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
+            """The next iterate from ``u`` and its state, by the backtracking line search."""
+            nonlocal iterations
+            du = self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
+            limit = self.backtrack_growth * unbalanced(fint)
+            for halvings in range(self.line_search + 1):
+                iterations += 1
+                try:
+                    state = evaluate(u + du)
+                except ConvergenceError as exc:
+                    if halvings == self.line_search:
+                        raise
+                    why = str(exc)
+                else:
+                    if halvings == self.line_search or unbalanced(state[2]) <= limit:
+                        return u + du, state
+                    why = f"unbalanced force {unbalanced(state[2]) / limit * self.backtrack_growth:.3g} times the last"
+                self.backtracks += 1
+                log.info("step %d  λ=%.6g  iteration %d  %s: halving the Newton correction",
+                         self.step + 1, lam, iterations, why)
+                du = 0.5 * du
 
         def again_at_best():
             """The points hold another iterate: solve them again at the best one."""
@@ -515,9 +570,14 @@ class Solver:
             log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, state[3])
             return state
 
+        pending = None           # (tangent, f_int) at u when a Newton correction is due
         while True:
             try:
-                stress, tangent, fint, res = evaluate(u)
+                if pending is None:
+                    stress, tangent, fint, res = evaluate(u)
+                else:
+                    u, (stress, tangent, fint, res) = newton_update(*pending)
+                    pending = None
                 residuals.append(res)
                 log.info("step %d  λ=%.6g  iteration %d  residual %.3e", self.step + 1, lam, iterations, res)
                 if not math.isfinite(res):
@@ -548,8 +608,7 @@ class Solver:
                 if following is not None:
                     self.points.commit()
                     base = u
-                u = newton_update(tangent, fint)
-                iterations += 1
+                pending = (tangent, fint)
                 continue
             if following is None and follow_tol is not None and res > follow_tol >= best[0]:
                 stress, tangent, fint, res = again_at_best()
@@ -564,8 +623,7 @@ class Solver:
                 base, following = u, len(residuals) - 1
                 self.followed_steps += 1
                 self.last_followed_steps += int(last)
-                u = newton_update(tangent, fint)
-                iterations += 1
+                pending = (tangent, fint)
                 continue
             if following is not None:
                 self.points.rollback()
