@@ -258,8 +258,8 @@ def test_line_search_halves_corrections_that_fail_a_point_or_blow_up_the_residua
               save_cells="none")
     Arctan.beyond = beyond
     try:
-        plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, line_search=0, **kw)
-        out = run_biaxial(str(tmp_path / "search"), factory=Arctan, **kw)
+        plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, **kw)  # line_search=0, the default
+        out = run_biaxial(str(tmp_path / "search"), factory=Arctan, line_search=4, **kw)
     finally:
         Arctan.beyond = "fail"
     assert plain["cutbacks"] >= 1 and plain["backtracks"] == 0

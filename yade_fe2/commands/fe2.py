@@ -51,9 +51,9 @@ def add_parser(sub):
     g.add_argument("--last-follow-tol", type=float, default=None,
                    help="the same limit at the smallest sub-step, where a stall would stop the run (default: "
                         "the solver's, yade_fe2.fe2.model.LAST_FOLLOW_TOL; 0: --follow-tol there too)")
-    g.add_argument("--line-search", type=int, default=None,
+    g.add_argument("--line-search", type=int, default=0,
                    help="halvings of a Newton correction that makes a cell fail or multiplies the residual "
-                        "more than tenfold (default: the solver's, yade_fe2.fe2.model.LINE_SEARCH; 0: none)")
+                        "more than tenfold (default 0: none; 4 is a usual choice)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
@@ -124,7 +124,7 @@ def run(args):
             accept_tol=args.accept_tol,
             **({} if args.follow_tol is None else {"follow_tol": args.follow_tol or None}),
             **({} if args.last_follow_tol is None else {"last_follow_tol": args.last_follow_tol or None}),
-            **({} if args.line_search is None else {"line_search": args.line_search}),
+            line_search=args.line_search,
         )
     finally:
         close()

@@ -36,8 +36,8 @@ FOLLOW_TOL = 1e-3
 #: default limit that replaces FOLLOW_TOL at the smallest sub-step, where a stall would stop the
 #: run (:class:`Solver`)
 LAST_FOLLOW_TOL = 3e-2
-#: default largest number of halvings of a Newton correction (:class:`Solver`)
-LINE_SEARCH = 4
+#: default largest number of halvings of a Newton correction (:class:`Solver`): none
+LINE_SEARCH = 0
 #: a Newton correction is halved when it multiplies the residual by more than this (:class:`Solver`)
 BACKTRACK_GROWTH = 10.0
 
@@ -319,18 +319,18 @@ class Solver:
     earlier version resumes as if it had run with it. Such sub-steps are also counted in
     :attr:`last_followed_steps` and logged as warnings.
 
-    Newton corrections are damped by backtracking: where the iterate a correction leads to makes
-    a point fail (a cell that cannot reach equilibrium, raising :class:`ConvergenceError`) or
-    multiplies the unbalanced force (the norm of the free DOFs' residual force; the relative
-    residual cannot show it, its reference force grows too) by more than ``backtrack_growth``,
-    the correction is halved and the points are solved again, up to ``line_search`` times (the
-    last try is kept whatever its residual; a point failing there fails the iteration as
-    before). Past the peak a full correction can hand a cell a strain increment far beyond the
-    step's (35 % shear in a 1/64 sub-step of 0.25 % axial strain on the heterogeneous 8 × 16
-    run), from which a 50-grain cell ends at -4.3 MPa. A step in which no correction fails a
-    point or multiplies the unbalanced force by more than ``backtrack_growth`` goes exactly as
-    without the search. Every solve of the points counts as an iteration; halvings are counted
-    in :attr:`backtracks`.
+    With ``line_search`` > 0 (off by default), Newton corrections are damped by backtracking:
+    where the iterate a correction leads to makes a point fail (a cell that cannot reach
+    equilibrium, raising :class:`ConvergenceError`) or multiplies the unbalanced force (the norm
+    of the free DOFs' residual force; the relative residual cannot show it, its reference force
+    grows too) by more than ``backtrack_growth``, the correction is halved and the points are
+    solved again, up to ``line_search`` times (the last try is kept whatever its residual; a
+    point failing there fails the iteration as before). A step in which no correction does
+    either goes exactly as without the search. Every solve of the points counts as an
+    iteration; halvings are counted in :attr:`backtracks`. It is off by default because past
+    the peak of the heterogeneous 8 × 16 mesh-study run (50-grain cells) it helped nothing: from
+    2.5 % to 4 % both complete, the search with 1405 iterations and 137 halvings against 1012
+    iterations without it, and the two paths differ by up to 13 % in q at a step (3 % at 4 %).
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
@@ -363,7 +363,7 @@ class Solver:
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
     line_search : int
-        Largest number of halvings of one Newton correction (see above; default 4, 0: none).
+        Largest number of halvings of one Newton correction (see above; default 0: none).
     backtrack_growth : float
         Residual growth factor (> 1) above which a correction is halved (default 10).
     observers : sequence
@@ -554,7 +554,7 @@ class Solver:
                 else:
                     if halvings == self.line_search or unbalanced(state[2]) <= limit:
                         return u + du, state
-                    why = f"unbalanced force {unbalanced(state[2]) / limit * self.backtrack_growth:.3g} times the last"
+                    why = f"unbalanced force {unbalanced(state[2]) / unbalanced(fint):.3g} times the last"
                 self.backtracks += 1
                 log.info("step %d  λ=%.6g  iteration %d  %s: halving the Newton correction",
                          self.step + 1, lam, iterations, why)
