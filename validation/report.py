@@ -238,17 +238,21 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     anew, the same to the digit). Coarser FE² meshes overestimate the DEM peak more (1.38–1.63×);
     8 × 16 with 50-grain cells 1.24×, with random cells 0.377/0.310 = 1.21×. The DEM specimen
     forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
-    (8 × 16, identical cells; 1.43 with random cells, whose 8 × 16 run, rerun on build
-    bfd53aceac, stops at 2.5 % after its peak, when diverging macro Newton iterates give one
-    cell a 35 % shear increment in a 1/64 sub-step) against the DEM's 3.71, although their cells
-    admit bands from 0.75–1.25 % on. The run it replaces, which reached 3.75 %, had accepted
-    cells whose grains had moved beyond their candidate pairs (up to 5 of 512 cells with no
-    stress but overlapping grains from its step 13 on; the same peak to 0.2 %).
-    audit_fe2_cells.py checks every FE² run kept in validation/work/ (20 runs): no committed cell
-    of a last checkpoint has an overlapping pair without a contact (a direct search over image
-    shifts), and no Gauss point of any step has lost its stress but one, a real one (the 4 × 8 /
-    200-grain / 0.2 MPa run's point 16 at 5 %: −5 / −8 kPa, with all 280 of its overlapping
-    pairs loaded).
+    (8 × 16, identical cells; 1.70 with random cells) against the DEM's 3.71, although their
+    cells admit bands from 0.75–1.25 % on. Every heterogeneous mesh now completes the 4 %. The
+    8 × 16 run had stopped at 2.5 %: one cell failed every trial, however small, because its
+    closing bound counted the 27 % stretch since its candidates were made against the largest
+    margin. The GEM now makes them again there. Past 2.5 % the 8 × 16 curve depends on the
+    Newton iterates: the optional line search (--line-search 4) gives q = 0.326 against
+    0.284 MPa at 2.75 %. At 4 %, 7 of its 512 cells carry under 1 % of the largest stress.
+    Those cells have opened where the specimen stretched 9–13 % laterally and dilated 3.6–8 %,
+    and none has an unseen overlap. An earlier run, which reached 3.75 %, had accepted cells
+    whose grains had moved beyond their candidate pairs (fixed since; the same peak to 0.2 %).
+    audit_fe2_cells.py checks every FE² run kept in validation/work/. Its four heterogeneous runs
+    have no overlapping pair without a contact among 59 778 (a direct search over image shifts).
+    On 2026-12-20 it found none in 20 earlier runs either (since lost with the cache), and no
+    Gauss point that lost its stress but one, a real one (the 4 × 8 / 200-grain / 0.2 MPa run's
+    point 16 at 5 %: −5 / −8 kPa, with all 280 of its overlapping pairs loaded).
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
     before the peak (5 and 10 steps to 0.5 and 1 %), ours is 16.7× (bench_fe2.py; 10.4× in a
     run two hours earlier on the previous build, where the peer's step took 14.7 s against

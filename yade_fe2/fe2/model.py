@@ -330,7 +330,7 @@ class Solver:
     iteration; halvings are counted in :attr:`backtracks`. It is off by default because past
     the peak of the heterogeneous 8 × 16 mesh-study run (50-grain cells) it helped nothing: from
     2.5 % to 4 % both complete, the search with 1405 iterations and 137 halvings against 1012
-    iterations without it, and the two paths differ by up to 13 % in q at a step (3 % at 4 %).
+    iterations without it, and the two paths differ by up to 15 % in q at a step (3 % at 4 %).
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
