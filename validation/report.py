@@ -263,6 +263,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     the peer), but **0.52× over the peer's whole path (100 steps to 10 %; 0.35× against the
     earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
     of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
+    Rerun on build a7ac3a632d (bench_fe2.md): 13.3× on the reduced problem, 7.3× / 0.33×
+    extrapolated; the whole path took 771 s with 21 cut-backs (661 s with 8 before).
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
     of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
     same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
