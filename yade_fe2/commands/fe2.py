@@ -52,8 +52,8 @@ def add_parser(sub):
                    help="the same limit at the smallest sub-step, where a stall would stop the run (default: "
                         "the solver's, yade_fe2.fe2.model.LAST_FOLLOW_TOL; 0: --follow-tol there too)")
     g.add_argument("--line-search", type=int, default=0,
-                   help="halvings of a Newton correction that makes a cell fail or multiplies the residual "
-                        "more than tenfold (default 0: none; 4 is a usual choice)")
+                   help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
+                        "force more than tenfold (default 0: none; 4 is a usual choice)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")

@@ -361,7 +361,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         such steps keep that residual in ``curve.csv`` and are counted as ``loose_steps``.
     line_search : int
         Largest number of halvings of a Newton correction that makes a cell fail or multiplies
-        the residual more than tenfold (default 0: none); halvings counted as ``backtracks``.
+        the unbalanced force more than tenfold (default 0: none); halvings counted as ``backtracks``.
 
     Returns
     -------

@@ -38,7 +38,7 @@ FOLLOW_TOL = 1e-3
 LAST_FOLLOW_TOL = 3e-2
 #: default largest number of halvings of a Newton correction (:class:`Solver`): none
 LINE_SEARCH = 0
-#: a Newton correction is halved when it multiplies the residual by more than this (:class:`Solver`)
+#: a Newton correction is halved when it multiplies the unbalanced force by more than this (:class:`Solver`)
 BACKTRACK_GROWTH = 10.0
 
 #: element name -> (scikit-fem element class, quadrature order giving full Gauss integration)
@@ -365,7 +365,7 @@ class Solver:
     line_search : int
         Largest number of halvings of one Newton correction (see above; default 0: none).
     backtrack_growth : float
-        Residual growth factor (> 1) above which a correction is halved (default 10).
+        Growth factor (> 1) of the unbalanced force above which a correction is halved (default 10).
     observers : sequence
         Objects with ``start(solver, state)``, ``record(solver, rec)``, ``state()``,
         ``finish(solver)`` and a ``name`` (see :mod:`yade_fe2.fe2.output`); ``state()`` is
