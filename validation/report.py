@@ -264,7 +264,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
     of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
     Rerun on build a7ac3a632d (bench_fe2.md): 13.3× on the reduced problem, 7.3× / 0.33×
-    extrapolated; the whole path took 771 s with 21 cut-backs (661 s with 8 before).
+    extrapolated; the whole path took 771 s with 21 cut-backs (661 s with 8 before), because
+    of the cap on a Newton step's grain move (1 mean radius) added the day before: with it
+    patched out, 615 s, with 8 cut-backs.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
     of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
     same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
