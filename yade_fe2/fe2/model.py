@@ -542,7 +542,7 @@ class Solver:
             """The next iterate from ``u`` and its state, by the backtracking line search."""
             nonlocal iterations
             du = self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
-            limit = self.backtrack_growth * unbalanced(fint)
+            before = unbalanced(fint)
             for halvings in range(self.line_search + 1):
                 iterations += 1
                 try:
@@ -552,9 +552,12 @@ class Solver:
                         raise
                     why = str(exc)
                 else:
-                    if halvings == self.line_search or unbalanced(state[2]) <= limit:
+                    if halvings == self.line_search:
                         return u + du, state
-                    why = f"unbalanced force {unbalanced(state[2]) / unbalanced(fint):.3g} times the last"
+                    after = unbalanced(state[2])
+                    if after <= self.backtrack_growth * before:
+                        return u + du, state
+                    why = f"unbalanced force {after / before:.3g} times the last"
                 self.backtracks += 1
                 log.info("step %d  λ=%.6g  iteration %d  %s: halving the Newton correction",
                          self.step + 1, lam, iterations, why)
