@@ -90,7 +90,7 @@ struct SolveOptions {
     double ptc_mass = 8.0;      // pseudo mass of every degree of freedom [kn + kt]
     double ptc_reject = 10.0;   // a pseudo-transient step raising the residual more is retried
     double ptc_max_move = 0.02; // largest grain move of one pseudo-transient step [mean radii]
-    double newton_max_move = 1.0;  // largest grain move of one Newton step [mean radii]
+    double newton_max_move = 4.0;  // largest grain move of one Newton step [mean radii]
     double max_closing = std::numeric_limits<double>::infinity();  // a converged state whose
                                 // pairs may have closed more since the candidates were made
                                 // (closing bound, m) fails: no refresh may widen them so far
