@@ -335,6 +335,75 @@ def test_accept_tol_solves_the_best_iterate_again_when_the_last_is_above_it(tmp_
     assert float(again[0].rsplit(" ", 1)[1]) <= 1e-5
 
 
+class Fickle(HyperbolicElastic):
+    """σ_xx off by ±1e-3 σ3, the sign flipping with every trial since the last commit: a law
+    whose trial depends on the trials before it (as a GEM cell's does, through its predictor),
+    on which Newton stalls."""
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, S3, stress0=isotropic_stress(S3))
+        self.trials = 0
+
+    def trial(self, dstrain):
+        self.trials += 1
+        return super().trial(dstrain)
+
+    def response(self, strain):
+        stress, tangent = super().response(strain)
+        return stress + 1e-3 * S3 * (-1) ** self.trials * np.array([1.0, 0.0, 0.0]), tangent
+
+    def commit(self):
+        super().commit()
+        self.trials = 0
+
+
+class KeepingFickle(Fickle):
+    """Fickle that can keep a trial and restore it (the optional law protocol)."""
+
+    def keep(self):
+        self._kept = (self._trial, self.trials)
+
+    def restore(self):
+        self._trial, self.trials = self._kept
+
+
+def test_the_best_iterate_is_restored_where_the_laws_keep_it(tmp_path, caplog):
+    """At λ = 0.25 Newton stalls with its first iterate (8.3e-5) below follow_tol (1e-3) and
+    the last ones above. Solved again, Fickle's best iterate lands above follow_tol (another
+    trial count) and the sub-step is cut; restored, it is the same state, and the points follow
+    from it. The same with the points in workers."""
+    import logging
+
+    from yade_fe2.curves import read_curve
+
+    caplog.set_level(logging.INFO, logger="yade_fe2.fe2")
+    kw = dict(axial_strain=0.004, steps=2, mesh="1x2", vtk=False, hdf5=False, plots=False, save_cells="none",
+              max_cutbacks=2)
+
+    def messages():
+        out = [r.getMessage() for r in caplog.records]
+        caplog.clear()
+        return out
+
+    run_biaxial(str(tmp_path / "again"), factory=Fickle, **kw)
+    again = [m for m in messages() if "best iterate" in m]
+    assert again and all("again" in m for m in again)
+    assert float(again[0].rsplit(" ", 1)[1]) > 1e-3
+    run_biaxial(str(tmp_path / "kept"), factory=KeepingFickle, **kw)
+    log = messages()
+    kept = [k for k, m in enumerate(log) if "best iterate" in m]
+    assert kept and all("restored" in log[k] for k in kept)
+    best = log[kept[0]].rsplit(" ", 1)[1]
+    assert float(best) < 1e-3 and log[kept[0] + 1].endswith(f"follow the iterates from residual {best}")
+    c = read_curve(str(tmp_path / "kept" / "curve.csv"))
+    assert np.all(c["residual"][1:] <= 1e-6)
+    run_biaxial(str(tmp_path / "workers"), factory=KeepingFickle, mode="processes", workers=2, **kw)
+    assert [m for m in messages() if "best iterate" in m] == [log[k] for k in kept]
+    w = read_curve(str(tmp_path / "workers" / "curve.csv"))
+    for name in ("sxx", "syy", "ev", "iterations"):
+        np.testing.assert_array_equal(w[name], c[name])
+
+
 class CellLaw(HyperbolicElastic):
     """A test law carrying a (dummy) cell, for the micro-output hook."""
 

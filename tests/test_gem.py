@@ -152,6 +152,34 @@ def test_pickled_cell_continues_bit_for_bit(sheared):
     assert np.array_equal(a.cell().centres, b.cell().centres)
 
 
+def test_a_kept_trial_is_restored_and_committed_exactly(sheared):
+    """GemLaw.keep / restore (the FE² solver's way back to its best iterate): the kept trial,
+    restored after other trials and committed, goes on exactly as the trial committed at once;
+    a law holding a kept trial still pickles (without it)."""
+    de = np.array([2e-4, -5e-4, 0.0])
+    ref = GemLaw(sheared.copy())
+    s_ref, c_ref = ref.trial(de)
+    ref.commit()
+    law = GemLaw(sheared.copy())
+    law.trial(de)
+    law.keep()
+    law.trial(1.3 * de)
+    law.trial(1.1 * de)  # a repeated trial: starts from the one before
+    assert pickle.loads(pickle.dumps(law))._kept is None
+    law.restore()
+    assert np.array_equal(law.last.stress, s_ref) and np.array_equal(law.last.tangent, c_ref)
+    law.commit()
+    assert np.array_equal(law.stress, s_ref)
+    with pytest.raises(RuntimeError, match="keep"):
+        law.restore()
+    for _ in range(3):
+        a, b = ref.trial(de), law.trial(de)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        ref.commit()
+        law.commit()
+    assert np.array_equal(ref.cell.centres, law.cell.centres)
+
+
 def test_state_without_motion_gets_fresh_candidates(sheared):
     state = sheared.__getstate__()
     del state["motion"]

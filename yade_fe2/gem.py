@@ -38,6 +38,7 @@ only when grains have moved further than the margin allows.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
@@ -433,6 +434,22 @@ class GemCell:
         self._strain = self._strain + result.strain_increment
         self._stress = result.stress.copy()
         self._trial = None
+
+    def kept_trial(self):
+        """The last trial, kept apart from the trials after it: :meth:`restore_trial` makes it
+        the last trial again. A repeated trial starts from the one before it (``predictor``,
+        the step's factorization), so solving the same increment again can land in another
+        equilibrium past the peak; a kept trial is the same state to the last bit."""
+        if self._trial is None:
+            raise RuntimeError("kept_trial() needs a successful trial() first")
+        core, result = self._trial
+        return core.copy(), copy.deepcopy(result)
+
+    def restore_trial(self, kept):
+        """Make a trial kept by :meth:`kept_trial` the last trial (:meth:`commit` accepts it);
+        ``kept`` stays usable."""
+        core, result = kept
+        self._trial = (core.copy(), copy.deepcopy(result))
 
     def step(self, de, stress_mask=(False, False, False), target=None):
         """:meth:`trial` then :meth:`commit`; returns the :class:`StepResult`."""

@@ -25,6 +25,7 @@ class GemLaw:
     def __init__(self, gem: GemCell):
         self.gem = gem
         self.last = None
+        self._kept = None
 
     @classmethod
     def consolidated(cls, cell: Cell, sigma3: float, steps: int = 0, options: SolverOptions | dict | None = None):
@@ -66,6 +67,23 @@ class GemLaw:
 
     def commit(self):
         self.gem.commit()
+        self._kept = None
+
+    def keep(self):
+        """Keep the last trial apart from later ones (:meth:`restore`)."""
+        self._kept = (self.gem.kept_trial(), self.last)
+
+    def restore(self):
+        """Make the trial kept by :meth:`keep` the last one again, for :meth:`commit`."""
+        kept = getattr(self, "_kept", None)
+        if kept is None:
+            raise RuntimeError("restore() needs a keep() after the last commit")
+        self.gem.restore_trial(kept[0])
+        self.last = kept[1]
+
+    def __getstate__(self):
+        """The law without its kept trial (not part of the state, and not picklable)."""
+        return dict(self.__dict__, _kept=None)
 
     def fields(self):
         """Void ratio, coordination, sliding fraction, and the last trial's solver figures."""

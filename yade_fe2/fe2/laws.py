@@ -13,6 +13,11 @@ A *point law* is a picklable object with
     Accept the last trial as the new committed state.
 ``fields() -> dict``
     Per-point scalars for output (e.g. ``void_ratio``, ``coordination``).
+``keep()`` and ``restore()`` (optional)
+    Keep the last trial apart from later trials, and make it the last trial again (so that
+    ``commit()`` accepts it), for a law whose trial depends on the trials before it: the macro
+    solver then goes back to its best iterate exactly instead of solving it again. A kept trial
+    is not part of the pickled state.
 
 The GEM cell law is :class:`yade_fe2.gem_law.GemLaw`; this module holds the laws the macro layer
 is tested with: :class:`LinearElastic` (plane strain) and :class:`HyperbolicElastic`, a smooth

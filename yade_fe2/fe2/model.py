@@ -301,8 +301,8 @@ class Solver:
     Past the peak, a cell's stress can jump with its strain increment (a slip cascade that one
     iterate's increment sets off and the next one's does not), so that Newton alternates between
     iterates and stalls on a residual floor however small the step. Where Newton stalls at an
-    iterate whose residual is at most ``follow_tol`` (the last one, or else the best one solved
-    again), the points are committed at that iterate and then *follow* the iterates: each later
+    iterate whose residual is at most ``follow_tol`` (the last one, or else the best one), the
+    points are committed at that iterate and then *follow* the iterates: each later
     iterate is solved from the one before and committed, so a cascade once set off stays in the
     cells' history (as it would under a continuous load path), and Newton converges to ``tol``
     with every cell in equilibrium. The
@@ -334,10 +334,18 @@ class Solver:
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
-    ``accept_tol``, or else the best iterate of the step, solved again, if its new residual is:
+    ``accept_tol``, or else the best iterate of the step if its residual is:
     for cells that can settle in one of several nearby equilibria, which leave a noise floor on
     the macro residual. Such (sub-)steps are logged as warnings, keep their final
     residual in the step records, and are counted in :attr:`loose_steps`.
+
+    Going back to the best iterate restores the points' trials there where their laws can keep
+    them (``keep()`` and ``restore()``, as GEM cells do: the points keep every new best iterate
+    at or below ``follow_tol`` or ``accept_tol``); other laws are solved again at it, with the
+    residual that gives. A GEM cell's trial starts from its trial before (its predictor and
+    factorization), so past the peak the same strains solved again can land in another
+    equilibrium: on the whole path of ``validation/bench_fe2.py`` re-solving gave residuals
+    above ``follow_tol`` where the best iterate had been at 5.6e-6–7.1e-4, and the step was cut.
 
     Parameters
     ----------
@@ -358,7 +366,7 @@ class Solver:
         Largest residual at which a stalled Newton iteration is accepted (see above); None (the
         default) never accepts one above ``tol``. Must be >= ``tol``.
     follow_tol : float, optional
-        Largest residual of the stalled iterate (or of the best one, solved again) from which the
+        Largest residual of the stalled iterate (or of the best one) from which the
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
@@ -523,12 +531,14 @@ class Solver:
         x0[dofs] = values - self.u[dofs]
         u = self.u + self._linear_solve(m.stiffness(self.tangent), fext - self.fint, x0)
         iterations, residuals = 1, []
-        best = (math.inf, None)  # lowest residual of the iterates from the committed state
+        best = (math.inf, None, None)  # (residual, u, state) of the best iterate from the committed state
+        kept = False             # the points keep their trials at the best iterate (points.keep)
         base = self.u            # the displacement at which the points are committed
         following = None         # index in `residuals` where the points began to follow
         follow_tol, last = self.follow_tol, False
         if follow_tol is not None and self.level >= self.max_cutbacks and (self.last_follow_tol or 0) > follow_tol:
             follow_tol, last = self.last_follow_tol, True
+        keep_limit = max(follow_tol or 0.0, self.accept_tol or 0.0)  # where the best iterate may be used
 
         def evaluate(u):
             stress, tangent = self.points.trial(m.strain(u - base))
@@ -564,13 +574,19 @@ class Solver:
                 du = 0.5 * du
 
         def again_at_best():
-            """The points hold another iterate: solve them again at the best one."""
+            """The points hold another iterate: back to the best one, restored where the points
+            kept it, else solved again (a point's trial can depend on the trials before it)."""
             nonlocal u, iterations
             u = best[1]
-            state = evaluate(u)
+            if kept:
+                self.points.restore()
+                state = best[2]
+                log.info("step %d  λ=%.6g  best iterate restored  residual %.3e", self.step + 1, lam, state[3])
+            else:
+                state = evaluate(u)
+                iterations += 1
+                log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, state[3])
             residuals.append(state[3])
-            iterations += 1
-            log.info("step %d  λ=%.6g  best iterate again  residual %.3e", self.step + 1, lam, state[3])
             return state
 
         pending = None           # (tangent, f_int) at u when a Newton correction is due
@@ -589,10 +605,12 @@ class Solver:
                 if following is not None:
                     self.points.rollback()
                 raise
-            if following is None and res < best[0]:
-                best = (res, u)
             if res <= self.tol:
                 return u, stress, tangent, fint, fext, iterations, residuals
+            if following is None and res < best[0]:
+                best = (res, u, (stress, tangent, fint, res))
+                if res <= keep_limit:
+                    kept = self.points.keep()
             listed = ", ".join(f"{r:.2e}" for r in residuals)
             stall = None
             if following is not None:
@@ -630,7 +648,7 @@ class Solver:
                 continue
             if following is not None:
                 self.points.rollback()
-                base, res = self.u, math.inf
+                base, res, kept = self.u, math.inf, False
             if self.accept_tol is not None and res > self.accept_tol and best[0] <= self.accept_tol:
                 stress, tangent, fint, res = again_at_best()
             if self.accept_tol is not None and res <= self.accept_tol:

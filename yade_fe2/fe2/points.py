@@ -95,6 +95,20 @@ class _Block:
         self.laws = [pickle.loads(s) for s in self._saved]
         return self.stress()
 
+    def keep(self, _=None):
+        """Every law keeps its last trial (``law.keep()``); False, keeping none, where a law
+        has no ``keep`` and ``restore``."""
+        if not all(callable(getattr(law, "keep", None)) and callable(getattr(law, "restore", None))
+                   for law in self.laws):
+            return False
+        for law in self.laws:
+            law.keep()
+        return True
+
+    def restore(self, _=None):
+        for law in self.laws:
+            law.restore()
+
     def fields(self, _=None):
         return [law.fields() for law in self.laws]
 
@@ -155,6 +169,25 @@ class PointSet:
         """Return every law to its state at the last :meth:`snapshot`."""
         raise NotImplementedError
 
+    def keep(self):
+        """Every law keeps its last trial apart from later trials, for :meth:`restore`; False
+        (and nothing to restore) where a law cannot (it has no ``keep`` and ``restore``)."""
+        self._kept = self._last if all(self._each("keep")) else None
+        return self._kept is not None
+
+    def restore(self):
+        """Make the trials kept by :meth:`keep` the last ones again: :meth:`commit` accepts
+        them. A law's trial can depend on the trials before it (a GEM cell's predictor), so
+        this is the kept state itself, not the same strain solved again."""
+        if getattr(self, "_kept", None) is None:
+            raise RuntimeError("restore() needs a successful keep() since the last commit or rollback")
+        self._each("restore")
+        self._last = self._kept
+
+    def _each(self, cmd):
+        """``cmd`` on every block of laws (no argument); the blocks' results."""
+        raise NotImplementedError
+
     def fields(self):
         raise NotImplementedError
 
@@ -199,13 +232,16 @@ class SerialPoints(PointSet):
         if self._last is None:
             raise RuntimeError("commit() called before a successful trial()")
         self.block.commit()
-        self.stress, self._last = self._last, None
+        self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
         self.block.snapshot()
 
     def rollback(self):
-        self.stress, self._last = self.block.rollback(), None
+        self.stress, self._last, self._kept = self.block.rollback(), None, None
+
+    def _each(self, cmd):
+        return [getattr(self.block, cmd)()]
 
     def fields(self):
         return _merge_fields(self.block.fields(), self.n)
@@ -347,14 +383,17 @@ class ProcessPoints(PointSet):
         if self._last is None:
             raise RuntimeError("commit() called before a successful trial()")
         self._call("commit", [None] * len(self.blocks))
-        self.stress, self._last = self._last, None
+        self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
         self._call("snapshot", [None] * len(self.blocks))
 
     def rollback(self):
         self.stress = np.concatenate(self._call("rollback", [None] * len(self.blocks))).reshape(-1, 3)
-        self._last = None
+        self._last = self._kept = None
+
+    def _each(self, cmd):
+        return self._call(cmd, [None] * len(self.blocks))
 
     def fields(self):
         parts = self._call("fields", [None] * len(self.blocks))
@@ -469,14 +508,17 @@ class MPIPoints(PointSet):
         if self._last is None:
             raise RuntimeError("commit() called before a successful trial()")
         self._results(self._call("commit", [None] * len(self.blocks)))
-        self.stress, self._last = self._last, None
+        self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
         self._results(self._call("snapshot", [None] * len(self.blocks)))
 
     def rollback(self):
         parts = self._results(self._call("rollback", [None] * len(self.blocks)))
-        self.stress, self._last = np.concatenate(parts).reshape(-1, 3), None
+        self.stress, self._last, self._kept = np.concatenate(parts).reshape(-1, 3), None, None
+
+    def _each(self, cmd):
+        return self._results(self._call(cmd, [None] * len(self.blocks)))
 
     def fields(self):
         parts = self._results(self._call("fields", [None] * len(self.blocks)))
