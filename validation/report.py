@@ -263,10 +263,14 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     the peer), but **0.52× over the peer's whole path (100 steps to 10 %; 0.35× against the
     earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
     of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
-    Rerun on build a7ac3a632d (bench_fe2.md): 13.3× on the reduced problem, 7.3× / 0.33×
-    extrapolated; the whole path took 771 s with 21 cut-backs (661 s with 8 before), because
-    of the cap on a Newton step's grain move (1 mean radius) added the day before: with it
-    patched out, 615 s, with 8 cut-backs.
+    Rerun on build a7ac3a632d: 13.3× on the reduced problem, 7.3× / 0.33× extrapolated; the
+    whole path took 771 s with 21 cut-backs (661 s with 8 before), because of the cap on a
+    Newton step's grain move (1 mean radius) added the day before. With the cap at 4 radii
+    (build 290a77c1e1): 10.7× on the reduced problem (peer 12.81 s, ours 1.19 s per step), the
+    whole path back to 531 iterations and 8 cut-backs in 535 s, 6.3× / 0.35× extrapolated. With
+    the macro solver restoring the cells' kept trials at its best iterate instead of solving
+    them again (five of those cut-backs came from re-solved best iterates landing above
+    follow_tol; bench_fe2.md, --no-peer): 470 s, 513 iterations, 4 cut-backs, 0.39×.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
     of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
     same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
