@@ -122,6 +122,7 @@ def main(argv=None):
     mesh, steps = ("1x2", 3) if args.quick else ("2x4", 5)
     work = os.path.join(C.WORK, "bench_fe2")
     load = os.getloadavg()[0]
+    build, started = C.solver_key(), time.strftime("%Y-%m-%d %H:%M")  # of the code that runs
 
     C.log(f"macro layer alone: 8x16 Q4, elastic law, {steps} steps")
     macro = run(os.path.join(work, "macro"), "elastic", "8x16", steps, PEER_GRAINS, 1)
@@ -158,9 +159,9 @@ def main(argv=None):
                     "followed_steps": path["followed_steps"], "peak_deviator": path["peak_deviator"],
                     "axial_strain_at_peak": path["axial_strain_at_peak"], "factor": path_factor},
            "extrapolated_step_time_512_whole_path": whole_step, "speedup_whole_path": whole_ratio,
-           "build": C.solver_key()}
+           "build": build, "started": started}
     lines = [f"# FE² benchmark{' (quick)' if args.quick else ''}: the peer's biaxialSmooth size", "",
-             f"{time.strftime('%Y-%m-%d %H:%M')}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
+             f"Started {started}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
              f"GEM build {res['build']}. Smooth platens, σ3 = 0.1 MPa, Δε = 1e-3 per step, one "
              f"{PEER_GRAINS}-grain cell (seed 1) at every point, cells to 1e-8, macro residual 1e-6, "
              f"{args.workers} worker processes.", "",

@@ -106,6 +106,7 @@ class _Block:
         return True
 
     def restore(self, _=None):
+        """Every law's kept trial becomes its last one (``law.restore()``)."""
         for law in self.laws:
             law.restore()
 
