@@ -204,23 +204,24 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** The FE² studies below (fe2_biaxial_study.py on 4 × 8 with
-  200-grain cells at φ = 25° and on 2 × 4, mesh_study.py with and without random cells, now up
-  to 8 × 16), localization_study.py, bench_cell.py, bench_fe2.py (and --quick) and
-  peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
+- **Section 4 (by reference).** The 4 × 8 fe2_biaxial_study.py with 200-grain cells at
+  φ = 25° and bench_fe2.py ran on build 290a77c1e1 (2026-12-20), the heterogeneous mesh study
+  on a7ac3a632d and bfd53aceac; the other FE² studies (fe2_biaxial_study.py on 2 × 4,
+  mesh_study.py with identical cells), localization_study.py, bench_cell.py, bench_fe2.py
+  --quick and peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
   to the last bit, with a faster force evaluation and assembly), on a slower machine (an Intel
   Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as long as on the previous one;
   the peer's own time varied by half between two runs there). gem_vs_dem.py and the φ = 15°
   study on 4 × 8 ran on fe27786b95, the `--accept-tol` and `--follow-tol 1e-2` studies and the
   specimen comparison on older builds, as their headers say.
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 9583308b65: every
-    run completes the 5 % and peaks before the end, φ' = 31.8° (paper 32.3°) and
-    c' = −0.025 MPa (paper 0.049); the peaks are those of earlier builds to 0.3 %. Past the peak
-    a Gauss point's cell has a slip cascade in one iterate and not in the next; the cells then
-    follow the iterates (committed after each) from residuals up to 1e-3, or 3e-2 at the
-    smallest sub-step (64, 13 and 16 such sub-steps at 0.2, 0.3 and 0.4 MPa; the 0.2 MPa run,
-    1518 Newton iterations, 58 min, stopped at 3.5 % when the smallest sub-step's limit was
-    1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
+    Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
+    before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are
+    those of earlier builds to 0.3 %. Past the peak a Gauss point's cell has a slip cascade in
+    one iterate and not in the next; the cells then follow the iterates (committed after each)
+    from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
+    0.2, 0.3 and 0.4 MPa). 1873 Newton iterations and 67 min in all, against 2606 and 92 min on
+    9583308b65 (the 0.2 MPa run stopped at 3.5 % when the smallest sub-step's limit was 1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse
     2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.5°).
   - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
     cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
