@@ -271,7 +271,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     whole path back to 531 iterations and 8 cut-backs in 535 s, 6.3× / 0.35× extrapolated. With
     the macro solver restoring the cells' kept trials at its best iterate instead of solving
     them again (five of those cut-backs came from re-solved best iterates landing above
-    follow_tol; bench_fe2.md, --no-peer): 470 s, 513 iterations, 4 cut-backs, 0.39×.
+    follow_tol; bench_fe2.md): 488 s, 513 iterations, 4 cut-backs; 10.8× on the reduced
+    problem (peer 12.98 s, ours 1.20 s per step), 6.9× / 0.40× extrapolated.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
     of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
     same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
