@@ -273,9 +273,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     them again (five of those cut-backs came from re-solved best iterates landing above
     follow_tol; bench_fe2.md): 488 s, 513 iterations, 4 cut-backs; 10.8× on the reduced
     problem (peer 12.98 s, ours 1.20 s per step), 6.9× / 0.40× extrapolated.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.7× as long as the DEM curve
-    of the same pre-peak accuracy (6.8 s against 4.0 s, rerun on the current build with the
-    same iterations and curve; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.6× as long as the DEM curve
+    of the same pre-peak accuracy (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
+    4.0 s, 1.7×, on a7ac3a632d; the same iterations and curve on both; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
     2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
     faster overall).
 
