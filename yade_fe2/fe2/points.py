@@ -383,25 +383,25 @@ class ProcessPoints(PointSet):
     def commit(self):
         if self._last is None:
             raise RuntimeError("commit() called before a successful trial()")
-        self._call("commit", [None] * len(self.blocks))
+        self._each("commit")
         self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
-        self._call("snapshot", [None] * len(self.blocks))
+        self._each("snapshot")
 
     def rollback(self):
-        self.stress = np.concatenate(self._call("rollback", [None] * len(self.blocks))).reshape(-1, 3)
+        self.stress = np.concatenate(self._each("rollback")).reshape(-1, 3)
         self._last = self._kept = None
 
     def _each(self, cmd):
         return self._call(cmd, [None] * len(self.blocks))
 
     def fields(self):
-        parts = self._call("fields", [None] * len(self.blocks))
+        parts = self._each("fields")
         return _merge_fields([d for part in parts for d in part], self.n)
 
     def states(self):
-        return [s for part in self._call("states", [None] * len(self.blocks)) for s in part]
+        return [s for part in self._each("states") for s in part]
 
     def save_cells(self, requests):
         return sorted(i for part in self._call("save_cells", [requests] * len(self.blocks)) for i in part)
@@ -508,25 +508,25 @@ class MPIPoints(PointSet):
     def commit(self):
         if self._last is None:
             raise RuntimeError("commit() called before a successful trial()")
-        self._results(self._call("commit", [None] * len(self.blocks)))
+        self._each("commit")
         self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
-        self._results(self._call("snapshot", [None] * len(self.blocks)))
+        self._each("snapshot")
 
     def rollback(self):
-        parts = self._results(self._call("rollback", [None] * len(self.blocks)))
+        parts = self._each("rollback")
         self.stress, self._last, self._kept = np.concatenate(parts).reshape(-1, 3), None, None
 
     def _each(self, cmd):
         return self._results(self._call(cmd, [None] * len(self.blocks)))
 
     def fields(self):
-        parts = self._results(self._call("fields", [None] * len(self.blocks)))
+        parts = self._each("fields")
         return _merge_fields([d for part in parts for d in part], self.n)
 
     def states(self):
-        return [s for part in self._results(self._call("states", [None] * len(self.blocks))) for s in part]
+        return [s for part in self._each("states") for s in part]
 
     def save_cells(self, requests):
         parts = self._results(self._call("save_cells", [requests] * len(self.blocks)))
