@@ -4,8 +4,10 @@
 namespace py = pybind11;
 
 void bind_gem(py::module_& m);
+void bind_lu(py::module_& m);
 
 PYBIND11_MODULE(_core, m) {
     m.doc() = "Compiled core of yade-fe2: the quasi-static GEM periodic-cell solver.";
     bind_gem(m);
+    bind_lu(m);
 }

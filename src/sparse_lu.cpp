@@ -52,6 +52,13 @@ bool SparseLU::full_factor(const Matrix& A) {
 }
 
 bool SparseLU::factorize(const Matrix& A) {
+    ok_ = false;
+    by_block_ = block_.factorize(A);
+    ok_ = by_block_ || factor(A);
+    return ok_;
+}
+
+bool SparseLU::factor(const Matrix& A) {
     if (A.rows() != A.cols() || !A.isCompressed())
         throw std::invalid_argument("SparseLU needs a compressed square matrix");
     int* Ap = const_cast<int*>(A.outerIndexPtr());
@@ -76,7 +83,8 @@ bool SparseLU::factorize(const Matrix& A) {
 }
 
 Eigen::MatrixXd SparseLU::solve(const Eigen::MatrixXd& B) const {
-    if (!klu_->numeric) throw std::logic_error("SparseLU::solve before a successful factorize");
+    if (!ok_) throw std::logic_error("SparseLU::solve before a successful factorize");
+    if (by_block_) return block_.solve(B);
     Eigen::MatrixXd X = B;
     if (X.cols() > 0)
         klu_solve(klu_->symbolic, klu_->numeric, n_, static_cast<int>(X.cols()), X.data(), &klu_->c);

@@ -1,14 +1,17 @@
-// Sparse LU of the cell stiffness by SuiteSparse KLU, keeping the symbolic analysis and the pivot
-// sequence while the sparsity pattern does not change (the solves of one step): a numeric
-// refactorization then costs about 60 % of a fresh factorization (1.5 against 2.6 ms for 400
-// grains). A refactorization whose pivots degrade (KLU's condition estimate below 1e-3 of that
-// of the last fresh factorization) is redone from scratch, so results never rest on a stale
-// pivoting.
+// Sparse LU of the cell stiffness: by BlockLU (its 3 x 3 blocks, no pivoting between them),
+// and where that breaks down, by SuiteSparse KLU (partial pivoting), which keeps its symbolic
+// analysis and pivot sequence while the sparsity pattern does not change. A KLU
+// refactorization whose pivots degrade (KLU's condition estimate below 1e-3 of that of the last
+// fresh factorization) is redone from scratch, so results never rest on a stale pivoting. For a
+// 400-grain cell's stick stiffness (1200 unknowns), BlockLU factorizes in 1.0 ms and solves in
+// 0.035 ms, KLU in 4.7 and 0.089 ms, to the same residual (measured once in development).
 #pragma once
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
 #include <vector>
+
+#include "block_lu.hpp"
 
 namespace gem {
 
@@ -24,17 +27,23 @@ public:
     bool factorize(const Matrix& A);
     // Solves A X = B for the last factorized A (every column of B).
     Eigen::MatrixXd solve(const Eigen::MatrixXd& B) const;
+    // Whether the last factorization is BlockLU's (else KLU's).
+    bool by_block() const { return by_block_; }
 
 private:
+    bool factor(const Matrix& A);
     bool same_pattern(const Matrix& A) const;
     bool full_factor(const Matrix& A);
     void release();
 
+    BlockLU block_;
+    bool by_block_ = false;  // the last factorization is block_'s
     struct State;  // KLU's common block and its symbolic and numeric objects
     State* klu_;
     std::vector<int> outer_, inner_;
     double rcond_fresh_ = 0.0;
     int n_ = 0;
+    bool ok_ = false;
 };
 
 }  // namespace gem
