@@ -95,6 +95,7 @@ void bind_gem(py::module_& m) {
         .def_readonly("damped_iterations", &gem::SolveReport::damped_iterations)
         .def_readonly("relaxation_steps", &gem::SolveReport::relaxation_steps)
         .def_readonly("dissipative_steps", &gem::SolveReport::dissipative_steps)
+        .def_readonly("factorizations", &gem::SolveReport::factorizations)
         .def_readonly("refined_tangent", &gem::SolveReport::refined_tangent)
         .def_readonly("residual", &gem::SolveReport::residual)
         .def_readonly("stress_residual", &gem::SolveReport::stress_residual)

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
+#include <type_traits>
 
 namespace gem {
 
@@ -112,7 +113,9 @@ void Cell::evaluate(bool jacobian) {
     double sum_f = 0.0;
     int n_loaded = 0;
 
-    auto visit = [&](std::size_t c) {
+    // One pair's contribution; the Jacobian's part compiled apart, out of the relaxation's path.
+    auto visit = [&](std::size_t c, auto with_jacobian) {
+        constexpr bool want_jacobian = decltype(with_jacobian)::value;
         const Pair& p = pairs_[c];
         const int i = p.i, j = p.j;
         const Vec2 l0 = committed_branch(p);
@@ -173,7 +176,7 @@ void Cell::evaluate(bool jacobian) {
         force_[3 * j + 2] += ft;
         S += Vec3(f[0] * l[0], f[1] * l[1], 0.5 * (f[0] * l[1] + f[1] * l[0]));
 
-        if (!jacobian) return;
+        if constexpr (!want_jacobian) return;
         ft_trial_[c] = ft_trial;
         ft_limit_[c] = limit;
         slide_geometry_.row(c) << t[0], t[1], 1.0 - dl.dot(n) / d, l0[0], l0[1];
@@ -219,12 +222,16 @@ void Cell::evaluate(bool jacobian) {
         Cs_.col(3 * j + 2) += ds_dz.col(5);
         dS_de += Af * df_de + Al * L;
     };
-    if (full) {
-        for (std::size_t c = 0; c < m; ++c) visit(c);
-        nl.valid = true;
-    } else {
-        for (const int c : nl.pairs) visit(static_cast<std::size_t>(c));
-    }
+    auto visit_all = [&](auto with_jacobian) {
+        if (full) {
+            for (std::size_t c = 0; c < m; ++c) visit(c, with_jacobian);
+            nl.valid = true;
+        } else {
+            for (const int c : nl.pairs) visit(static_cast<std::size_t>(c), with_jacobian);
+        }
+    };
+    if (jacobian) visit_all(std::true_type{});
+    else visit_all(std::false_type{});
 
     stress_ = S / V;
     mean_force_ = n_loaded ? sum_f / n_loaded : 0.0;
@@ -457,6 +464,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     auto factorize = [&](double shift) {
         if (!(assembled && shift == 0.0)) assemble(shift);
         assembled = false;
+        ++rep.factorizations;
         const bool done = lu.factorize(K);
         factorized = done && shift == 0.0;
         return done;
@@ -707,10 +715,17 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
 
     // Monolithic Newton on grains and stress-driven strains together: true at equilibrium, false
     // once `limit` iterations are spent in all or no step length reduces the residual.
+    // Past `limit`, it goes on while each iteration cuts the residual tenfold (it is converging:
+    // the relaxation would restart from its start), within opts.max_iter.
     auto newton = [&](int limit) {
+        double last = std::numeric_limits<double>::infinity();
         while (true) {
             if (rf < opts.tol && rs < opts.tol) return true;
-            if (rep.iterations >= limit || !newton_iteration(stress_mask)) return false;
+            const double now = std::max(rf, rs);
+            if (rep.iterations >= opts.max_iter || (rep.iterations >= limit && !(now <= 0.1 * last)))
+                return false;
+            last = now;
+            if (!newton_iteration(stress_mask)) return false;
         }
     };
 

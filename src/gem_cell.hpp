@@ -114,6 +114,7 @@ struct SolveReport {
     int damped_iterations = 0;   // pseudo-transient iterations among them (where Newton stalled)
     int relaxation_steps = 0;    // explicit relaxation steps (not counted as iterations)
     int dissipative_steps = 0;   // of which dissipative ones (a collapse: see Cell::solve)
+    int factorizations = 0;      // sparse LU factorizations
     bool refined_tangent = false;  // the tangent by refinement on a nearby factorization
     double residual = 0.0;       // relative unbalanced force at exit
     double stress_residual = 0.0;

@@ -15,7 +15,9 @@ Each step starts from the committed state, so a trial step can be repeated with 
 increment (as FE² Newton iterations do) until :meth:`GemCell.commit` accepts it; a repeated
 trial starts from the last converged one, corrected by its ``dU/dE`` (``options.predictor``),
 and finds the same equilibrium in fewer iterations. Equilibrium is
-found by Newton's method on the exact Jacobian with a line search (grains and stress-driven
+found by Newton's method on the exact Jacobian (a sparse LU of 3 × 3 blocks without pivoting
+between them, KLU with partial pivoting where that breaks down: ``src/sparse_lu.hpp``) with a
+line search (grains and stress-driven
 strains together); where it stalls (force chains buckling, grains rolling off, contacts cycling
 between stick and slip), an explicit damped relaxation (FIRE, one force evaluation per step,
 ``relaxation_steps`` counts them) restarts from Newton's predicted start and hands over to
@@ -66,7 +68,10 @@ class SolverOptions:
         chosen before the relaxation existed: on the 200-grain biaxial to 10 %, seeds 1–3, 5.9,
         6.2, 7.0 s against 7.0, 8.6, 8.4 s with 5, and 20.1 s against 22.2 s on a serial 2 × 2
         FE² run of 400-grain cells; 2 and 4 were slower. With the relaxation, 1 and 2 are within
-        the noise of 3 on that FE² run).
+        the noise of 3 on that FE² run). Newton goes on past them while each iteration cuts
+        the residual tenfold (it is converging; the relaxation would restart from its start):
+        on the second macro iteration of the 400-grain cells of ``validation/bench_fe2.py``, 5
+        iterations instead of 3, 109 relaxation steps and 1 more.
     relax_steps : int
         Explicit relaxation steps where Newton's first iterations fail: FIRE damped dynamics
         (one force evaluation per step, no factorization) from Newton's start to
