@@ -13,10 +13,10 @@ iteration against one sparse factorization as the cell grows.
    sequence of inertial numbers; the rate at which halving changes the stress ratio by < 1 % up
    to the first peak.
 3. For N = 50 ... 1600 (cells packed once, cached in validation/work/): time of one Newton
-   iteration of a small mixed-control step against one SciPy ``splu`` (SuperLU, COLAMD; the
-   core refactorizes with KLU, see src/sparse_lu.hpp) of the stick stiffness matrix assembled in Python from the same
-   contacts (3N x 3N, the pattern of the core's matrix; the core's own factorization cannot be
-   timed from Python).
+   iteration of a small mixed-control step against one SciPy ``splu`` (SuperLU, COLAMD) and one
+   factorization and 4-column solve by the core's own sparse LU (the block LU of src/block_lu.hpp,
+   through ``_core.sparse_lu_solve``) of the stick stiffness matrix assembled in Python from the
+   same contacts (3N x 3N, the pattern of the core's matrix).
 
 ``--quick``: GEM and DEM to 3 % in 30 steps, DEM at 3 rates, N up to 400.
 Results: a table on stdout, validation/results/bench_cell{,_quick}.md and .json.
@@ -149,6 +149,7 @@ def median_time(fn, repeat):
 def scaling(ns):
     from scipy.sparse.linalg import splu
 
+    from yade_fe2 import _core
     from yade_fe2.gem import GemCell
 
     rows = []
@@ -170,12 +171,16 @@ def scaling(ns):
         lu = splu(K, permc_spec="COLAMD")
         rhs = np.random.default_rng(0).standard_normal((K.shape[0], 4))
         t_solve = median_time(lambda: lu.solve(rhs), repeat)
+        t_core = median_time(lambda: _core.sparse_lu_solve(K, rhs), repeat)
+        by_block = _core.sparse_lu_solve(K, rhs)[1]
         row = {"N": n, "contacts": len(g.cell().contacts), "ndof": K.shape[0], "nnz": int(K.nnz),
                "lu_nnz": int(lu.L.nnz + lu.U.nnz), "iterations": it, "damped": probe.damped_iterations,
                "step_time": t_step - t_copy, "zero_step_time": t_zero - t_copy, "per_iteration": per_iter,
-               "splu": t_lu, "lu_solve_4rhs": t_solve, "ratio": per_iter / t_lu}
+               "splu": t_lu, "lu_solve_4rhs": t_solve, "ratio": per_iter / t_lu,
+               "core_lu": t_core, "core_lu_by_block": bool(by_block)}
         C.log(f"  N = {n}: {it} Newton iterations in {1e3 * (t_step - t_copy):.2f} ms, "
-              f"{1e3 * per_iter:.3f} ms/iteration; splu {1e3 * t_lu:.3f} ms (ratio {row['ratio']:.2f})")
+              f"{1e3 * per_iter:.3f} ms/iteration; splu {1e3 * t_lu:.3f} ms (ratio {row['ratio']:.2f}), "
+              f"core LU {1e3 * t_core:.3f} ms")
         rows.append(row)
     return rows
 
@@ -282,14 +287,18 @@ def main(argv=None):
     lines += ["## Newton iteration vs one sparse factorization", "",
               "Mixed-control step of -1e-5 axial strain from the isotropic equilibrium; per iteration = "
               "(step time - time of a zero step) / iterations. `splu`: SciPy SuperLU (COLAMD) of the stick "
-              "stiffness assembled in Python from the same contacts (the core's KLU cannot be timed "
-              "from Python).", "",
+              "stiffness assembled in Python from the same contacts; `core LU`: the core's own sparse LU "
+              "of that matrix, its analysis, factorization and a 4-column solve with the conversions "
+              "from and to SciPy (`_core.sparse_lu_solve`; 'block': the block LU did it, else KLU).", "",
               C.md_table(["N", "contacts", "3N", "nnz K", "nnz L+U", "Newton it.", "step [ms]", "zero step [ms]",
-                          "per iteration [ms]", "splu [ms]", "LU solve 4 rhs [ms]", "iteration / splu"],
+                          "per iteration [ms]", "splu [ms]", "LU solve 4 rhs [ms]", "iteration / splu",
+                          "core LU + solve [ms]"],
                          [[r["N"], r["contacts"], r["ndof"], r["nnz"], r["lu_nnz"], r["iterations"],
                            f"{1e3 * r['step_time']:.2f}", f"{1e3 * r['zero_step_time']:.2f}",
                            f"{1e3 * r['per_iteration']:.3f}", f"{1e3 * r['splu']:.3f}",
-                           f"{1e3 * r['lu_solve_4rhs']:.3f}", f"{r['ratio']:.2f}"] for r in scale]), "",
+                           f"{1e3 * r['lu_solve_4rhs']:.3f}", f"{r['ratio']:.2f}",
+                           f"{1e3 * r['core_lu']:.3f} ({'block' if r['core_lu_by_block'] else 'KLU'})"]
+                          for r in scale]), "",
               f"Total bench time {time.perf_counter() - t_all:.0f} s."]
     if failure:
         lines += ["", "## Solver failure", "", f"step {failure['step']} ({failure['where']}):", "",

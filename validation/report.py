@@ -276,8 +276,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     block LU (build af8e5f735d, 2026-12-20 14:27): 16.2× on the reduced problem (peer 14.03 s,
     ours 0.87 s per step), the whole path in 349 s (680 iterations, 18 cut-backs, another
     post-peak path from round-off; the same peak), 8.5× / 0.68× extrapolated.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.6× as long as the DEM curve
-    of the same pre-peak accuracy (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.2× as long as the DEM curve
+    of the same pre-peak accuracy with the block LU (6.0 s against 5.0 s on build af8e5f735d, a
+    busier hour); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
     4.0 s, 1.7×, on a7ac3a632d; the same iterations and curve on both; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
     2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
     faster overall).
