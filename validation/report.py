@@ -221,7 +221,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     one iterate and not in the next; the cells then follow the iterates (committed after each)
     from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
     0.2, 0.3 and 0.4 MPa). 1873 Newton iterations and 67 min in all, against 2606 and 92 min on
-    9583308b65 (the 0.2 MPa run stopped at 3.5 % when the smallest sub-step's limit was 1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse
+    9583308b65 (the 0.2 MPa run stopped at 3.5 % when the smallest sub-step's limit was 1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°;
+    rerun on build af8e5f735d: the same φ', peaks within 0.1 %). On the coarse
     2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.3°, build
     af8e5f735d; 32.5° on 9583308b65).
   - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
