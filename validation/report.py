@@ -204,15 +204,15 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** The 4 × 8 fe2_biaxial_study.py with 200-grain cells at
-  φ = 25° and bench_fe2.py ran on build 290a77c1e1 (2026-12-20), the heterogeneous mesh study
-  on a7ac3a632d and bfd53aceac; the other FE² studies (fe2_biaxial_study.py on 2 × 4,
-  mesh_study.py with identical cells), localization_study.py, bench_cell.py, bench_fe2.py
-  --quick and peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
+- **Section 4 (by reference).** bench_fe2.py, bench_cell.py, the 4 × 8 fe2_biaxial_study.py
+  with 200-grain cells at φ = 15° and the 2 × 4 ones (100- and 50-grain cells) ran on build
+  af8e5f735d (2026-12-20, the cells' block LU), the 4 × 8 one at φ = 25° on 290a77c1e1, the
+  heterogeneous mesh study on a7ac3a632d and bfd53aceac; mesh_study.py with identical cells,
+  localization_study.py, bench_fe2.py --quick and peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
   to the last bit, with a faster force evaluation and assembly), on a slower machine (an Intel
   Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as long as on the previous one;
-  the peer's own time varied by half between two runs there). gem_vs_dem.py and the φ = 15°
-  study on 4 × 8 ran on fe27786b95, the `--accept-tol` and `--follow-tol 1e-2` studies and the
+  the peer's own time varied by half between two runs there). gem_vs_dem.py ran on
+  fe27786b95, the `--accept-tol` and `--follow-tol 1e-2` studies and the
   specimen comparison on older builds, as their headers say.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
     Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
