@@ -54,11 +54,11 @@ bool SparseLU::full_factor(const Matrix& A) {
 bool SparseLU::factorize(const Matrix& A) {
     ok_ = false;
     by_block_ = block_.factorize(A);
-    ok_ = by_block_ || factor(A);
+    ok_ = by_block_ || klu_factorize(A);
     return ok_;
 }
 
-bool SparseLU::factor(const Matrix& A) {
+bool SparseLU::klu_factorize(const Matrix& A) {
     if (A.rows() != A.cols() || !A.isCompressed())
         throw std::invalid_argument("SparseLU needs a compressed square matrix");
     int* Ap = const_cast<int*>(A.outerIndexPtr());

@@ -31,7 +31,7 @@ public:
     bool by_block() const { return by_block_; }
 
 private:
-    bool factor(const Matrix& A);
+    bool klu_factorize(const Matrix& A);  // KLU, keeping its analysis while the pattern holds
     bool same_pattern(const Matrix& A) const;
     bool full_factor(const Matrix& A);
     void release();
