@@ -205,9 +205,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** bench_fe2.py, bench_cell.py, the 4 × 8 fe2_biaxial_study.py
-  with 200-grain cells at φ = 15° and the 2 × 4 ones (100- and 50-grain cells) ran on build
-  af8e5f735d (2026-12-20, the cells' block LU), the 4 × 8 one at φ = 25° on 290a77c1e1, the
-  heterogeneous mesh study on a7ac3a632d and bfd53aceac; mesh_study.py with identical cells,
+  with 200-grain cells at φ = 25° and 15° and the 2 × 4 ones (100- and 50-grain cells) ran on
+  build af8e5f735d (2026-12-20, the cells' block LU), the heterogeneous mesh study on a7ac3a632d and bfd53aceac; mesh_study.py with identical cells,
   localization_study.py, bench_fe2.py --quick and peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
   to the last bit, with a faster force evaluation and assembly), on a slower machine (an Intel
   Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as long as on the previous one;
@@ -216,7 +215,10 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   specimen comparison on older builds, as their headers say.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
     Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
-    before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049); the peaks are
+    before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049). Rerun on
+    af8e5f735d (the block LU): every run completes, peaks 0.3386/0.6141/0.7842 MPa, φ' = 31.8°,
+    c' = −0.025 MPa, 1088 Newton iterations, 50 min; at 0.4 MPa q drops to 0.299 MPa at 4 % and
+    recovers to 0.425 at 5 % (not investigated). On 290a77c1e1 the peaks are
     those of earlier builds to 0.3 %. Past the peak a Gauss point's cell has a slip cascade in
     one iterate and not in the next; the cells then follow the iterates (committed after each)
     from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
