@@ -71,7 +71,7 @@ class SolverOptions:
         the noise of 3 on that FE² run). Newton goes on past them while each iteration cuts
         the residual tenfold (it is converging; the relaxation would restart from its start):
         on the second macro iteration of the 400-grain cells of ``validation/bench_fe2.py``, 5
-        iterations instead of 3, 109 relaxation steps and 1 more.
+        Newton iterations in all, where it took 3, then 109 relaxation steps, then 1 more.
     relax_steps : int
         Explicit relaxation steps where Newton's first iterations fail: FIRE damped dynamics
         (one force evaluation per step, no factorization) from Newton's start to
