@@ -14,12 +14,13 @@ using Map3 = Eigen::Map<Eigen::Matrix3d>;
 using Map3c = Eigen::Map<const Eigen::Matrix3d>;
 }  // namespace
 
-bool BlockLU::same_pattern(const Matrix& A) const {
-    if (nb_ == 0 || A.rows() != 3 * nb_) return false;
-    const int nnz = static_cast<int>(A.nonZeros());
-    if (static_cast<int>(inner_.size()) != nnz) return false;
-    return std::equal(A.outerIndexPtr(), A.outerIndexPtr() + 3 * nb_ + 1, outer_.begin()) &&
-           std::equal(A.innerIndexPtr(), A.innerIndexPtr() + nnz, inner_.begin());
+bool same_pattern(const Eigen::SparseMatrix<double, Eigen::ColMajor, int>& A, const std::vector<int>& outer,
+                  const std::vector<int>& inner) {
+    const auto n = static_cast<std::size_t>(A.outerSize());
+    const auto nnz = static_cast<std::size_t>(A.nonZeros());
+    return outer.size() == n + 1 && inner.size() == nnz &&
+           std::equal(A.outerIndexPtr(), A.outerIndexPtr() + n + 1, outer.begin()) &&
+           std::equal(A.innerIndexPtr(), A.innerIndexPtr() + nnz, inner.begin());
 }
 
 bool BlockLU::analyze(const Matrix& A) {
@@ -100,7 +101,7 @@ bool BlockLU::analyze(const Matrix& A) {
 bool BlockLU::factorize(const Matrix& A) {
     ok_ = false;
     if (!A.isCompressed()) throw std::invalid_argument("BlockLU needs a compressed matrix");
-    if (!same_pattern(A) && !analyze(A)) return false;
+    if (!(nb_ > 0 && same_pattern(A, outer_, inner_)) && !analyze(A)) return false;
     const int nb = nb_, nnzb = static_cast<int>(rows_.size());
     std::fill(values_.begin(), values_.end(), 0.0);
     const double* Ax = A.valuePtr();

@@ -15,6 +15,10 @@
 
 namespace gem {
 
+// Whether A has the compressed-column pattern (outer, inner) recorded of an earlier matrix.
+bool same_pattern(const Eigen::SparseMatrix<double, Eigen::ColMajor, int>& A, const std::vector<int>& outer,
+                  const std::vector<int>& inner);
+
 class BlockLU {
 public:
     using Matrix = Eigen::SparseMatrix<double, Eigen::ColMajor, int>;
@@ -30,7 +34,6 @@ public:
 
 private:
     bool analyze(const Matrix& A);
-    bool same_pattern(const Matrix& A) const;
 
     int nb_ = 0;                      // block rows
     std::vector<int> outer_, inner_;  // the analysed pattern of A

@@ -31,14 +31,6 @@ void SparseLU::release() {
     klu_->symbolic = nullptr;
 }
 
-bool SparseLU::same_pattern(const Matrix& A) const {
-    if (!klu_->symbolic || A.rows() != n_) return false;
-    const int nnz = static_cast<int>(A.nonZeros());
-    if (static_cast<int>(inner_.size()) != nnz) return false;
-    return std::equal(A.outerIndexPtr(), A.outerIndexPtr() + n_ + 1, outer_.begin()) &&
-           std::equal(A.innerIndexPtr(), A.innerIndexPtr() + nnz, inner_.begin());
-}
-
 bool SparseLU::full_factor(const Matrix& A) {
     int* Ap = const_cast<int*>(A.outerIndexPtr());
     int* Ai = const_cast<int*>(A.innerIndexPtr());
@@ -64,7 +56,7 @@ bool SparseLU::klu_factorize(const Matrix& A) {
     int* Ap = const_cast<int*>(A.outerIndexPtr());
     int* Ai = const_cast<int*>(A.innerIndexPtr());
     double* Ax = const_cast<double*>(A.valuePtr());
-    if (!same_pattern(A)) {
+    if (!(klu_->symbolic && same_pattern(A, outer_, inner_))) {
         release();
         n_ = static_cast<int>(A.rows());
         outer_.assign(Ap, Ap + n_ + 1);

@@ -32,7 +32,6 @@ public:
 
 private:
     bool klu_factorize(const Matrix& A);  // KLU, keeping its analysis while the pattern holds
-    bool same_pattern(const Matrix& A) const;
     bool full_factor(const Matrix& A);
     void release();
 
