@@ -7,6 +7,7 @@ import pytest
 from yade_fe2.curves import read_curve
 from yade_fe2.fe2 import run_biaxial
 from yade_fe2.fe2.biaxial import GemFactory
+from yade_fe2.fe2.model import no_stiffness
 from yade_fe2.localization import ellipticity
 
 S3 = 2.0e5
@@ -113,3 +114,18 @@ def test_gem_serial_processes_mpi_and_resume_bitwise_identical(tmp_path):
     summary = run_biaxial(stopped, resume=True, **kw)
     assert summary["resumed"]
     assert_same_run(serial, stopped)
+
+
+def test_a_cell_dilated_past_its_loosest_packing_comes_apart_and_is_reported():
+    """A cell whose macro strain expands it by 4 % (the loosest point of the 0.4 MPa FE² run of
+    validation/ expanded by 5 %) loses every contact: zero stress and tangent, which the macro
+    solver reports as a point without stiffness; compressed again, it bears load again."""
+    law = GemFactory(S3, grains=30, seed=1)(0)
+    before = law.fields()["load_bearing_contacts"]
+    s, C = law.trial([0.02, 0.02, 0.0])
+    assert before > 30 and np.all(s == 0) and np.all(C == 0)
+    law.commit()
+    assert law.fields()["load_bearing_contacts"] == 0 and law.fields()["coordination"] == 0
+    s2, C2 = law.trial([-0.03, -0.03, 0.0])
+    assert s2[0] < -S3 and s2[1] < -S3 and np.abs(C2).max() > 1e6
+    assert list(no_stiffness(np.array([C, C2]))) == [True, False]

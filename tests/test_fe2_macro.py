@@ -463,6 +463,63 @@ def test_loss_of_ellipticity_is_reported_where_and_at_which_angle(tmp_path):
     assert s["band_angle_at_loss"] == pytest.approx(45.0, abs=1e-9) and s["max_lost_fraction"] == 1.0
 
 
+class Slack(LinearElastic):
+    """A point without stiffness: it keeps its initial stress whatever its strain (zero tangent),
+    as a GEM cell whose grains have come apart keeps its zero stress."""
+
+    def trial(self, dstrain):
+        self._trial = (self.strain + np.asarray(dstrain, float).reshape(3), self.stress.copy())
+        return self.stress.copy(), np.zeros((3, 3))
+
+
+SLACK = 5  # element 1, its second Gauss point
+
+
+def slack_at_one_point(point):
+    return (Slack if point == SLACK else LinearElastic)(E, NU, isotropic_stress(S3))
+
+
+def test_points_without_stiffness_are_reported_and_the_rest_holds(tmp_path, caplog):
+    case = BiaxialCase(sigma3=S3, axial_strain=0.01, steps=2, mesh="2x4")
+    s = run_biaxial(str(tmp_path), factory=slack_at_one_point, case=case, vtk=False, hdf5=False,
+                    plots=False, save_cells="none")
+    assert s["no_stiffness_steps"] == 3 and s["max_no_stiffness_points"] == 1  # steps 0, 1, 2
+    assert s["no_stiffness_first_axial_strain"] == 0.0
+    assert sum("without stiffness (zero tangent: point(s) 5)" in r.getMessage() for r in caplog.records) == 3
+    log = np.genfromtxt(os.path.join(tmp_path, "localization.csv"), delimiter=",", names=True)
+    model, top = biaxial_model(case)
+    share = model.point_volumes[SLACK] / model.point_volumes.sum()
+    assert np.all(log["no_stiffness_points"] == 1) and np.allclose(log["no_stiffness_fraction"], share)
+    # a zero tangent admits no band direction: it counts as lost, not in the band angle
+    assert np.allclose(log["lost_fraction"], share) and np.all(np.isnan(log["mean_band_angle_lost"]))
+    # the other points hold the specimen: a plain scikit-fem solve with that Gauss point's
+    # stiffness set to zero gives the same displacement and top reaction
+    from skfem.helpers import ddot, eye, sym_grad, trace
+
+    lam, mu = lame_parameters(E, NU)
+    mesh = skfem.MeshQuad.init_tensor(np.linspace(0, case.width, 3), np.linspace(0, case.height, 5))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementQuad1()), intorder=2)
+    mask = np.ones(basis.X.shape[1] * mesh.nelements)
+    mask[SLACK] = 0.0
+
+    @skfem.BilinearForm
+    def weighted(u, v, w):
+        e = sym_grad(u)
+        return w.mask * ddot(2 * mu * e + lam * eye(trace(e), 2), sym_grad(v))
+
+    K = weighted.assemble(basis, mask=mask.reshape(mesh.nelements, -1))
+    dofs_top = basis.get_dofs(lambda x: np.isclose(x[1], case.height))
+    D = np.concatenate([dofs_top.all(), basis.get_dofs(lambda x: np.isclose(x[1], 0.0)).all()])
+    x = np.zeros(basis.N)
+    x[dofs_top.all("u^2")] = -case.axial_strain * case.height
+    u = skfem.solve(*skfem.condense(K, np.zeros(basis.N), x=x, D=D))
+    curve = np.genfromtxt(os.path.join(tmp_path, "curve.csv"), delimiter=",", names=True)
+    P = -S3 * case.width + (K @ u)[dofs_top.all("u^2")].sum()
+    assert curve["syy"][-1] == pytest.approx(P / case.width, rel=1e-10)
+    assert curve["syy"][1] - curve["syy"][0] == pytest.approx((curve["syy"][2] - curve["syy"][0]) / 2, rel=1e-10)
+    assert curve["ev"][-1] == pytest.approx(1 - model.area(u) / model.area(), rel=1e-10)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     (dict(mesh="4"), "NXxNY"),
     (dict(mesh="0x8"), "at least one element"),

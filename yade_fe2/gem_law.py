@@ -86,12 +86,14 @@ class GemLaw:
         return dict(self.__dict__, _kept=None)
 
     def fields(self):
-        """Void ratio, coordination, sliding fraction, and the last trial's solver figures."""
+        """Void ratio, coordination, sliding fraction, the number of load-bearing contacts (0:
+        the cell has come apart), and the last trial's solver figures."""
         cell = self.gem.cell()
         out = {
             "void_ratio": structure.void_ratio(cell),
             "coordination": structure.coordination(cell),
             "sliding_fraction": structure.sliding_fraction(cell),
+            "load_bearing_contacts": float(np.count_nonzero(structure.load_bearing(cell))),
         }
         if self.last is not None:
             out["gem_iterations"] = float(self.last.iterations)

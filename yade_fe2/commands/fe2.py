@@ -147,4 +147,8 @@ def run(args):
                   f"{100 * summary['ellipticity_lost_axial_strain']:.3g} %), band at "
                   f"{summary['band_angle_at_loss']:.1f}° to the horizontal; at most "
                   f"{100 * summary['max_lost_fraction']:.0f} % of the specimen lost it")
+        if summary["no_stiffness_steps"]:
+            print(f"Gauss points without stiffness (cells come apart) in {summary['no_stiffness_steps']} steps, "
+                  f"at most {summary['max_no_stiffness_points']} at a time, first at axial strain "
+                  f"{100 * summary['no_stiffness_first_axial_strain']:.3g} %")
     return summary

@@ -436,6 +436,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     q = np.array([r["q"] for r in rows])
     k = int(np.argmax(q))
     loss = localization.first_loss()
+    slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
+    first_slack = next((k for k, n in slack if n), None)
     return {
         "out": out,
         "peak_deviator": float(q[k]),
@@ -460,4 +462,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "ellipticity_lost_axial_strain": None if loss is None else float(-next(r["eyy"] for r in rows if r["step"] == loss["step"])),
         "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
         "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
+        # Gauss points whose tangent is zero (GEM cells come apart; Solver warns of them)
+        "no_stiffness_steps": sum(1 for _, n in slack if n),
+        "max_no_stiffness_points": max((n for _, n in slack), default=0),
+        "no_stiffness_first_axial_strain": None if first_slack is None else float(-next(r["eyy"] for r in rows if r["step"] == first_slack)),
     }

@@ -25,7 +25,7 @@ from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS
 from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
-__all__ = ["Model", "Solver", "StepRecord", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
+__all__ = ["Model", "Solver", "StepRecord", "no_stiffness", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
            "BACKTRACK_GROWTH"]
 
 log = logging.getLogger("yade_fe2.fe2")
@@ -265,6 +265,17 @@ class Model:
                 "dofs": self.n_dofs, "thickness": self.thickness}
 
 
+def no_stiffness(tangent, rtol=1e-12):
+    """Points whose tangent is zero: ``max |C| <= rtol`` × the largest ``max |C|`` of the set.
+
+    Such a point carries no stress increment at all; for a GEM cell it means that no contact
+    bears load any more (a cell dilated past its loosest packing, its grains apart). The macro
+    equilibrium there rests on the neighbouring points; the solver reports such points.
+    Returns an ``(n_points,)`` bool array (all True if every tangent is zero)."""
+    t = np.abs(np.asarray(tangent, float)).reshape(len(tangent), -1).max(axis=1)
+    return t <= rtol * (t.max() if len(t) else 0.0)
+
+
 @dataclass
 class StepRecord:
     """The converged state at the end of a load step (step 0: the initial state)."""
@@ -276,6 +287,7 @@ class StepRecord:
     stress: np.ndarray          # (n_points, 3)
     tangent: np.ndarray         # (n_points, 3, 3), the committed tangents
     ellipticity: Ellipticity    # the loss-of-ellipticity test of those tangents, point by point
+    no_stiffness: np.ndarray    # (n_points,) bool: a zero committed tangent (see no_stiffness())
     reactions: np.ndarray       # (n_dofs,), fint - fext (nonzero on prescribed DOFs)
     fields: dict                # {name: (n_points,)}
     iterations: int             # Newton iterations (linear solves) of the step, all sub-steps
@@ -485,7 +497,8 @@ class Solver:
             return rec
         return {"step": rec.step, "lam": rec.lam, "iterations": rec.iterations,
                 "residuals": list(rec.residuals), "substeps": rec.substeps,
-                "cutbacks": rec.cutbacks, "wall_time": rec.wall_time}
+                "cutbacks": rec.cutbacks, "wall_time": rec.wall_time,
+                "no_stiffness_points": [int(k) for k in np.flatnonzero(rec.no_stiffness)]}
 
     def _wall(self):
         return self.wall_base + (time.perf_counter() - self._t0)
@@ -692,12 +705,20 @@ class Solver:
     def _record(self):
         m = self.model
         lam = self.pos / self._den
+        tangent = np.array(self.tangent, float)
         rec = StepRecord(
             step=self.step, lam=lam, u=self.u.copy(), strain=m.strain(self.u), stress=self.stress.copy(),
-            tangent=np.array(self.tangent, float), ellipticity=ellipticity(self.tangent), reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
+            tangent=tangent, ellipticity=ellipticity(tangent), no_stiffness=no_stiffness(tangent),
+            reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
             iterations=self._step_iters, residuals=list(self._step_res), substeps=self._step_sub,
             cutbacks=self._step_cut, wall_time=self._wall(),
         )
+        if rec.no_stiffness.any():
+            where = np.flatnonzero(rec.no_stiffness)
+            log.warning("step %d: %d Gauss point(s) without stiffness (zero tangent: point(s) %s): their "
+                        "laws carry no stress increment (a GEM cell whose grains have all come apart); "
+                        "the macro equilibrium there rests on the points around them", self.step, len(where),
+                        ", ".join(map(str, where[:10])) + (" ..." if len(where) > 10 else ""))
         self._step_iters, self._step_res, self._step_sub, self._step_cut = 0, [], 0, 0
         for o in self.observers:
             o.record(self, rec)
@@ -709,7 +730,9 @@ class Solver:
         """Run all load steps (from a loaded checkpoint ``resume_from`` if given).
 
         Returns the list of per-step summaries (dicts: step, lam, iterations, residuals,
-        substeps, cutbacks, wall_time), step 0 being the initial state.
+        substeps, cutbacks, wall_time, no_stiffness_points: the Gauss points whose committed
+        tangent is zero, :func:`no_stiffness`, logged as warnings), step 0 being the initial
+        state.
         """
         self._t0 = time.perf_counter()
         self.resumed = resume_from is not None

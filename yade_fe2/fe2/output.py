@@ -429,13 +429,16 @@ class LocalizationLog:
     (``rec.ellipticity``, :func:`yade_fe2.localization.ellipticity` of the committed tangents).
 
     Columns: ``step``, ``lam``, ``lost_fraction`` (volume fraction of the points whose tangent
-    lost ellipticity), ``min_ellipticity``, ``min_point`` (its Gauss point), ``band_angle_at_min``
-    and ``mean_band_angle_lost`` (volume-weighted over the points that lost it; NaN if none)
-    [deg, to the x axis, in [0, 90]]. :meth:`first_loss` is the first such row."""
+    lost ellipticity, zero tangents included), ``min_ellipticity``, ``min_point`` (its Gauss
+    point), ``band_angle_at_min`` and ``mean_band_angle_lost`` (volume-weighted over the points
+    that lost it and have a band direction, so not over zero tangents; NaN if none) [deg, to the
+    x axis, in [0, 90]], ``no_stiffness_fraction`` and ``no_stiffness_points`` (volume fraction
+    and number of the points whose tangent is zero, ``rec.no_stiffness``; NaN in rows of runs
+    made before they were logged). :meth:`first_loss` is the first row with ``lost_fraction > 0``."""
 
     name = "localization"
     COLUMNS = ("step", "lam", "lost_fraction", "min_ellipticity", "min_point", "band_angle_at_min",
-               "mean_band_angle_lost")
+               "mean_band_angle_lost", "no_stiffness_fraction", "no_stiffness_points")
 
     def __init__(self, path, model):
         self.path = path
@@ -450,12 +453,15 @@ class LocalizationLog:
         ell = rec.ellipticity
         w = self.model.point_volumes
         lost = np.asarray(ell.lost, bool)
+        band = lost & np.isfinite(ell.band_angle)
+        none = np.asarray(rec.no_stiffness, bool)
         k = int(np.argmin(ell.indicator))
         row = {"step": rec.step, "lam": float(rec.lam), "lost_fraction": float(w[lost].sum() / w.sum()),
                "min_ellipticity": float(ell.indicator[k]), "min_point": k,
                "band_angle_at_min": float(ell.band_angle[k]),
-               "mean_band_angle_lost": float(np.sum(w[lost] * ell.band_angle[lost]) / w[lost].sum())
-               if lost.any() else math.nan}
+               "mean_band_angle_lost": float(np.sum(w[band] * ell.band_angle[band]) / w[band].sum())
+               if band.any() else math.nan,
+               "no_stiffness_fraction": float(w[none].sum() / w.sum()), "no_stiffness_points": int(none.sum())}
         self.rows = [r for r in self.rows if r["step"] < rec.step] + [row]
         self._write()
 
@@ -465,8 +471,8 @@ class LocalizationLog:
 
     def _write(self):
         lines = [",".join(self.COLUMNS)]
-        lines += [",".join(repr(r[c]) if isinstance(r[c], float) else str(r[c]) for c in self.COLUMNS)
-                  for r in self.rows]
+        lines += [",".join(repr(v) if isinstance(v, float) else str(v)
+                           for v in (r.get(c, math.nan) for c in self.COLUMNS)) for r in self.rows]
         atomic_write(self.path, ("\n".join(lines) + "\n").encode())
 
     def state(self):
