@@ -365,6 +365,36 @@ def fe2_followed_steps(out):
     return int(s.get("followed_steps", 0)), int(s.get("last_followed_steps", 0))
 
 
+def fe2_cells_apart(out, curve):
+    """Gauss points of the FE² run in ``out`` whose cells came apart (a zero committed tangent,
+    :func:`yade_fe2.fe2.model.no_stiffness`), from the tangents in its ``results.h5`` (so runs
+    made before the solver reported them count too), or None without that file:
+    ``{"max": most points at a step, "steps": steps with any, "first_axial_strain": None or ε_y}``."""
+    import h5py
+
+    from yade_fe2.fe2.model import no_stiffness
+
+    path = os.path.join(out, "results.h5")
+    if not os.path.exists(path):
+        return None
+    with h5py.File(path, "r") as f:
+        counts = {int(k): int(no_stiffness(f["steps"][k]["tangent"][()]).sum()) for k in f["steps"]}
+    hit = sorted(k for k, n in counts.items() if n)
+    first = None
+    if hit:
+        first = float(-curve["eyy"][int(np.flatnonzero(np.asarray(curve["step"]) == hit[0])[0])])
+    return {"max": max(counts.values(), default=0), "steps": len(hit), "first_axial_strain": first}
+
+
+def fe2_cells_apart_cell(apart):
+    """A table cell for :func:`fe2_cells_apart`'s result."""
+    if apart is None:
+        return "not stored"
+    if not apart["steps"]:
+        return "none"
+    return f"{apart['max']} ({apart['steps']} steps, first at {100 * apart['first_axial_strain']:.2f} %)"
+
+
 def fe2_localization(out, curve):
     """Loss of ellipticity in the FE² run in ``out`` (its ``localization.csv``, see
     :class:`yade_fe2.fe2.output.LocalizationLog`), or None if the run has no log (made before

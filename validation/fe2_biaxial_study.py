@@ -92,6 +92,7 @@ def main(argv=None):
                    "failure": failure}
         summary["followed_steps"], summary["last_followed_steps"] = C.fe2_followed_steps(out)
         summary["localization"] = C.fe2_localization(out, curve)
+        summary["cells_apart"] = C.fe2_cells_apart(out, curve)
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -135,7 +136,7 @@ def main(argv=None):
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}",
              f"{r['summary']['followed_steps']} ({r['summary']['last_followed_steps']})",
-             C.fe2_localization_cell(r["summary"]["localization"])]
+             C.fe2_localization_cell(r["summary"]["localization"]), C.fe2_cells_apart_cell(r["summary"]["cells_apart"])]
             + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
@@ -153,7 +154,8 @@ def main(argv=None):
              "The paper uses a finer mesh and 200-grain cells.", "",
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
                          "steps done", "Newton iterations", "wall [s]", "followed steps",
-                         "first loss of ellipticity at ε_y [%] (band angle; share of the specimen lost: max, end)"]
+                         "first loss of ellipticity at ε_y [%] (band angle; share of the specimen lost: max, end)",
+                         "cells come apart: most at a step"]
                         + (["loose steps"] if args.accept_tol is not None else []), rows), "",
              *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
                if r["summary"]["failure"]], "",
@@ -174,6 +176,10 @@ def main(argv=None):
              "(yade_fe2.localization; the run's localization.csv), the volume-weighted mean band angle of those "
              "points to the σ3 direction, and the share of the specimen whose cells admit one (largest over the "
              "run, and at the end). 'not logged': a run made before the log existed.", "",
+             "Cells come apart: Gauss points whose cell has no load-bearing contact left (a zero stress and "
+             "tangent, yade_fe2.fe2.model.no_stiffness, from the run's results.h5): where the macro strain "
+             "expands a cell past its loosest packing, as it does in a dilating band of elements; the most at "
+             "one step, the steps with any and the first.", "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
              "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:
