@@ -218,7 +218,11 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049). Rerun on
     af8e5f735d (the block LU): every run completes, peaks 0.3386/0.6141/0.7842 MPa, φ' = 31.8°,
     c' = −0.025 MPa, 1088 Newton iterations, 50 min; at 0.4 MPa q drops to 0.299 MPa at 4 % and
-    recovers to 0.425 at 5 % (not investigated). On 290a77c1e1 the peaks are
+    recovers to 0.425 at 5 %: checked, the deformation gathers into one element, whose cell
+    dilated by 5.1 % comes apart (no load-bearing contact, zero stress and tangent; the cells
+    beside it fall to p = 0.08–0.2 MPa), the step converging at 2e-11 on the other points, and
+    two steps later that cell is back in contact; one cell at 0.2 MPa comes apart at 5 % (the
+    tables' "cells come apart" column). On 290a77c1e1 the peaks are
     those of earlier builds to 0.3 %. Past the peak a Gauss point's cell has a slip cascade in
     one iterate and not in the next; the cells then follow the iterates (committed after each)
     from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
