@@ -437,7 +437,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     k = int(np.argmax(q))
     loss = localization.first_loss()
     slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
-    first_slack = next((k for k, n in slack if n), None)
+    first_slack = next((s for s, n in slack if n), None)
     return {
         "out": out,
         "peak_deviator": float(q[k]),
