@@ -4,9 +4,11 @@ The GEM core evaluates exact gaps of candidate pairs at every iteration; candida
 YADE's :yref:`InsertionSortCollider` in a periodic cell, run once per refresh in a scene of its
 own (``O.addScene``), so that a user's scene in a ``yade`` session is left untouched. A pair
 whose surface gap is below ``margin`` is guaranteed to be a candidate: each bound is enlarged by
-``margin/2`` (YADE's ``verletDist``). YADE's collider refuses a body larger than half the cell
-(a small cell, strongly distorted, or a wide margin); such a cell's candidates are found by a
-direct search over the image shifts instead (:func:`direct_pairs`), which returns the same set.
+``margin/2`` (YADE's ``verletDist``). YADE's collider refuses a body whose bound spans over half
+the cell (a small cell, a strongly distorted one, or a wide margin), and where the bound spans
+the whole cell it aborts the process (an assertion in Debian's build); such a cell's candidates
+are found by a direct search over the image shifts instead (:func:`direct_pairs`), which returns
+the same set (:func:`fits_yade` decides).
 """
 import numpy as np
 
@@ -35,6 +37,27 @@ def canonical(i, j, shift):
     return np.where(swap, j, i), np.where(swap, i, j), np.where(swap[:, None], -shift, shift)
 
 
+def fits_yade(hsize, rmax, margin):
+    """Whether YADE's periodic collider takes disks of radius up to ``rmax`` with the candidate
+    margin ``margin`` in the cell ``hsize`` (its vectors as columns).
+
+    YADE measures a bound against the length of the cell vector along its axis, in the cell's
+    own (sheared) coordinates, where it widens a sphere's bound by ``(1/sin²θ - 1)/2`` of its
+    size (θ: the angle between the cell vectors); it throws for a bound over half the cell and
+    aborts for one of 0.99 of it. We call it only below 0.45 of the shortest cell vector, with
+    the whole bound (disk and margin) widened: a cell that a macro Newton iterate has sheared
+    to nearly parallel vectors (seen on the 8 × 16 mesh study: the vectors 13° apart, whose
+    bounds YADE widened 9-fold) goes to the direct search.
+    """
+    h = np.asarray(hsize, float)
+    lengths = np.linalg.norm(h, axis=0)
+    sin2 = (np.linalg.det(h) / (lengths[0] * lengths[1])) ** 2
+    if not sin2 > 0.0:
+        return False
+    widen = 1.0 + 0.5 * (1.0 / sin2 - 1.0)
+    return (2.0 * float(rmax) + float(margin)) * widen < 0.45 * float(lengths.min())
+
+
 def candidate_pairs(hsize, centres, radii, margin):
     """Candidate pairs ``(i, j, shift)`` of disks in a periodic cell, found by YADE.
 
@@ -57,8 +80,8 @@ def candidate_pairs(hsize, centres, radii, margin):
         Sorted, canonical (see :func:`canonical`), without duplicates.
     """
     rmax = float(np.max(radii))
-    if 2.0 * rmax + margin >= 0.5 * float(np.min(np.linalg.norm(np.asarray(hsize, float), axis=0))):
-        return direct_pairs(hsize, centres, radii, margin)  # YADE would refuse the cell
+    if not fits_yade(hsize, rmax, margin):
+        return direct_pairs(hsize, centres, radii, margin)
     yade = import_yade()
     from yade import wrapper
     from yade.minieigenHP import Matrix3, Vector3
