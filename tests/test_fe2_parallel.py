@@ -80,7 +80,8 @@ def test_process_points_match_serial_points():
 
 
 class Fragile(HyperbolicElastic):
-    """Fails (ConvergenceError) at points >= 5 on large increments; kills its process on NaN."""
+    """Fails (ConvergenceError) at points >= 5 on large increments; kills its process on NaN,
+    and aborts it (SIGABRT, as a failed assertion in native code does) on infinity."""
 
     def __init__(self, point):
         super().__init__(4.8e7, 1.9e7, 2e5, max_dstrain=1e-3 if point >= 5 else 1.0)
@@ -88,6 +89,8 @@ class Fragile(HyperbolicElastic):
     def trial(self, dstrain):
         if np.isnan(dstrain).any():
             os._exit(3)
+        if np.isinf(dstrain).any():
+            os.abort()
         return super().trial(dstrain)
 
 
@@ -97,8 +100,11 @@ def test_worker_errors_are_reported():
             pts.trial(np.full((9, 3), 2e-3))
         assert info.value.state == {"point": 5}
         pts.trial(np.zeros((9, 3)))  # still usable after a failed trial
-        with pytest.raises(WorkerError, match="died"):
+        with pytest.raises(WorkerError, match=r"died \(exit code 3\).*checkpoint is intact"):
             pts.trial(np.full((9, 3), np.nan))
+    with ProcessPoints(Fragile, 9, workers=2) as pts:
+        with pytest.raises(WorkerError, match="killed by SIGABRT"):
+            pts.trial(np.full((9, 3), np.inf))
     serial = SerialPoints(Fragile, 9)
     with pytest.raises(ConvergenceError, match="point 5: strain increment"):
         serial.trial(np.full((9, 3), 2e-3))

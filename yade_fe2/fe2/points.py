@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import pickle
+import signal
 import traceback
 
 import numpy as np
@@ -358,9 +359,14 @@ class ProcessPoints(PointSet):
             reply = self._conns[k].recv()
         except (EOFError, OSError):
             self._procs[k].join(1.0)
+            code = self._procs[k].exitcode
+            how = f"exit code {code}"
+            if code is not None and code < 0:
+                how = (f"killed by {signal.Signals(-code).name}: a crash in native code or the "
+                       "system's out-of-memory killer; the worker's own message, if any, is on stderr")
             raise WorkerError(
-                f"worker {k} (points {self.blocks[k][0]}..{self.blocks[k][-1]}) died "
-                f"(exit code {self._procs[k].exitcode})"
+                f"worker {k} (points {self.blocks[k][0]}..{self.blocks[k][-1]}) died ({how}); "
+                "the last checkpoint is intact: fix the cause and resume"
             ) from None
         if reply[0] == "exception":
             raise _unpack_exception(reply, f"worker {k}")
