@@ -174,26 +174,26 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The studies ran on the solver of a496def (GEM build fe27786b95: KLU factorization
-  shared by the trials of a step, the converged state's tangent by iterative refinement on the
-  last factorization, FIRE relaxation at time steps up to 2 before the continuation and first
-  where the last step's first trial relaxed, a dissipative relaxation for collapses), built
-  privately under validation/work/. No test failed or reached the 120 s cap. The particle-count
-  study took 316 s for its 30 tests on a machine shared with the FE² studies (103 s on the
-  previous build, alone). Against the previous report the cell-level figures moved by at most
-  0.1 points (the new solver gives the same equilibria where Newton's skipped iterations would
-  have failed, and the same tangents to round-off).
+- **Solver.** The cell-level studies ran on GEM build d5cadb574f (2026-12-20: the cells'
+  block LU, Newton going on past its first iterations while it converges; the numerics of
+  af8e5f735d), the tree as it was (`--solver worktree`), with every packing made anew by YADE.
+  No test failed or reached the 120 s cap. The particle-count study took 487 s for its 30
+  tests on a machine shared with other studies (316 s on fe27786b95, also shared). Against
+  the report of fe27786b95 the figures moved by at most 0.1 points (0.5 for ν from the initial
+  tangent at N = 100, 7.9 → 8.4 % CoV), the structure not at all: the packings came out the
+  same.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
     - E: CoV 5.6 % at N = 50 falling to 1.2 %; error 4.4 % at N = 50 (paper ≈ 15 %).
     - ν: CoV 2–10 % (paper ≈ 10–15 %).
-  - The stress ratio at γmax = 2 % scatters more than in the paper: CoV 9.0, 3.6, 9.5, 4.1, 4.8
+  - The stress ratio at γmax = 2 % scatters more than in the paper: CoV 9.0, 3.5, 9.5, 4.1, 4.8
     and 3.0 % for N = 50 … 1600 (paper ≤ 5 % for N ≥ 200); errors against the N = 1600 mean 2–8 %
     (paper ≤ 1 %). It sits on the knee of the curve (γmax = 2 % is at 1.2–1.3 % axial strain,
     0.1–0.2 % before the peak), where one cell's slip event changes it by several %: N = 200,
-    seed 4 gives 2.98 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
-  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.08 % (N = 200, seed 1).
+    seed 4 gives 2.99 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
+  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.019 % (N = 200, seed 1;
+    this summary had said 0.08 %, from an older run).
 - **Springs.** The log-log slope of E against √(kn² + kt²) is 0.83–0.90, not 1. Checked cause:
   the cell is repacked at 0.2 MPa for each spring pair, and softer springs pack denser
   (kn × 0.25: e = 0.137, Z = 4.61; kn × 1: e = 0.183, Z = 4.25; kn × 4: e = 0.184, Z = 4.03), so
@@ -286,7 +286,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     post-peak path from round-off; the same peak), 8.5× / 0.68× extrapolated.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.2× as long as the DEM curve
     of the same pre-peak accuracy with the block LU (6.0 s against 5.0 s on build af8e5f735d, a
-    busier hour); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
+    busier hour; 8.7 s against 6.6 s, 1.3×, on d5cadb574f, the same counts, in a slower hour); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
     4.0 s, 1.7×, on a7ac3a632d; the same iterations and curve on both; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
     2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
     faster overall).
