@@ -283,7 +283,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     problem (peer 12.98 s, ours 1.20 s per step), 6.9× / 0.40× extrapolated. With the cells'
     block LU (build af8e5f735d, 2026-12-20 14:27): 16.2× on the reduced problem (peer 14.03 s,
     ours 0.87 s per step), the whole path in 349 s (680 iterations, 18 cut-backs, another
-    post-peak path from round-off; the same peak), 8.5× / 0.68× extrapolated.
+    post-peak path from round-off; the same peak), 8.5× / 0.68× extrapolated. Rerun on
+    d5cadb574f (17:47, a slower hour): the same path to the last count in 428 s; 14.4× on the
+    reduced problem (peer 24.91 s, ours 1.73 s), 11.2× / 0.92× against that run's peer.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.2× as long as the DEM curve
     of the same pre-peak accuracy with the block LU (6.0 s against 5.0 s on build af8e5f735d, a
     busier hour; 8.7 s against 6.6 s, 1.3×, on d5cadb574f, the same counts, in a slower hour); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
