@@ -362,8 +362,9 @@ class ProcessPoints(PointSet):
             code = self._procs[k].exitcode
             how = f"exit code {code}"
             if code is not None and code < 0:
-                how = (f"killed by {signal.Signals(-code).name}: a crash in native code or the "
-                       "system's out-of-memory killer; the worker's own message, if any, is on stderr")
+                name = signal.Signals(-code).name if -code in signal.valid_signals() else f"signal {-code}"
+                how = (f"killed by {name}: a crash in native code or the system's out-of-memory "
+                       "killer; the worker's own message, if any, is on stderr")
             raise WorkerError(
                 f"worker {k} (points {self.blocks[k][0]}..{self.blocks[k][-1]}) died ({how}); "
                 "the last checkpoint is intact: fix the cause and resume"
