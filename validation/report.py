@@ -177,8 +177,10 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
 - **Solver.** The cell-level studies ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), the tree as it was (`--solver worktree`), with every packing made anew by YADE.
-  No test failed or reached the 120 s cap. The particle-count study took 487 s for its 30
-  tests on a machine shared with other studies (316 s on fe27786b95, also shared). Against
+  No test failed or reached the 120 s cap. The full run took 1990 s on a machine shared with
+  other studies: structure 1213 s (packing all 30 cells), particle count 487 s for its 30
+  tests (316 s on fe27786b95, also shared), springs 290 s; this file was then regenerated
+  from its cached results, hence the short times above. Against
   the report of fe27786b95 the figures moved by at most 0.1 points (0.5 for ν from the initial
   tangent at N = 100, 7.9 → 8.4 % CoV), the structure not at all: the packings came out the
   same.
