@@ -206,15 +206,20 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** bench_fe2.py, bench_cell.py, the 4 × 8 fe2_biaxial_study.py
-  with 200-grain cells at φ = 25° and 15° and the 2 × 4 ones (100- and 50-grain cells) ran on
-  build af8e5f735d (2026-12-20, the cells' block LU), the heterogeneous mesh study on a7ac3a632d and bfd53aceac; mesh_study.py with identical cells,
-  localization_study.py, bench_fe2.py --quick and peer_study.py ran on build 9583308b65 (the numerics of fe27786b95, the solver of these tables,
-  to the last bit, with a faster force evaluation and assembly), on a slower machine (an Intel
-  Xeon at 2.0 GHz, where the peer's reduced step takes 2.2–3.3× as long as on the previous one;
-  the peer's own time varied by half between two runs there). gem_vs_dem.py ran on
-  fe27786b95, the `--accept-tol` and `--follow-tol 1e-2` studies and the
-  specimen comparison on older builds, as their headers say.
+- **Section 4 (by reference).** These studies ran on GEM build d5cadb574f (2026-12-20,
+  the numerics of af8e5f735d; the collider fix of that evening changes nothing the cell-level
+  studies meet): localization_study.py, gem_vs_dem.py, bench_cell.py, bench_fe2.py and its
+  `--quick` mode, peer_study.py, and mesh_study.py with identical cells. The 8 × 16 run of
+  mesh_study.py had crashed there in YADE's collider; it was resumed with the fix. On
+  af8e5f735d (the same numerics): the 4 × 8 fe2_biaxial_study.py with 200-grain cells at
+  φ = 25° and 15°, and the 2 × 4 ones (100- and 50-grain cells). On older builds, as their
+  headers say: the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison.
+  The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
+  0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs now stop at 3.1 % and 2.6 % (the macro
+  Newton stagnating at the smallest sub-step), where a7ac3a632d and bfd53aceac completed all
+  four meshes; not investigated. The machine's
+  speed varied by up to 1.8× between hours (the peer's reduced step took 14.0 s at 14:27 and
+  24.9 s at 17:47), so the speed ratios below move with the hour; the iteration counts do not.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
     Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
     before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049). Rerun on
@@ -250,7 +255,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     8 × 16 with 50-grain cells 1.24×, with random cells 0.377/0.310 = 1.21×. The DEM specimen
     forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
     (8 × 16, identical cells; 1.70 with random cells) against the DEM's 3.71, although their
-    cells admit bands from 0.75–1.25 % on. Every heterogeneous mesh now completes the 4 %. The
+    cells admit bands from 0.75–1.25 % on. On a7ac3a632d every heterogeneous mesh completed
+    the 4 % (not on d5cadb574f, above). The
     8 × 16 run had stopped at 2.5 %: one cell failed every trial, however small, because its
     closing bound counted the 27 % stretch since its candidates were made against the largest
     margin. The GEM now makes them again there. Past 2.5 % the 8 × 16 curve depends on the
