@@ -1,5 +1,6 @@
 """FE² point sets: serial = worker processes = MPI, bitwise; errors cross process boundaries."""
 import csv
+import faulthandler
 import os
 import subprocess
 import sys
@@ -90,6 +91,7 @@ class Fragile(HyperbolicElastic):
         if np.isnan(dstrain).any():
             os._exit(3)
         if np.isinf(dstrain).any():
+            faulthandler.disable()  # pytest's handler would print the worker's whole stack
             os.abort()
         return super().trial(dstrain)
 
