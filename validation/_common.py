@@ -380,10 +380,13 @@ def fe2_cells_apart(out, curve):
     with h5py.File(path, "r") as f:
         counts = {int(k): int(no_stiffness(f["steps"][k]["tangent"][()]).sum()) for k in f["steps"]}
     hit = sorted(k for k, n in counts.items() if n)
-    first = None
-    if hit:
-        first = float(-curve["eyy"][int(np.flatnonzero(np.asarray(curve["step"]) == hit[0])[0])])
-    return {"max": max(counts.values(), default=0), "steps": len(hit), "first_axial_strain": first}
+    return {"max": max(counts.values(), default=0), "steps": len(hit),
+            "first_axial_strain": _axial_strain_at(curve, hit[0]) if hit else None}
+
+
+def _axial_strain_at(curve, step):
+    """The axial strain ``-eyy`` of the curve's row for ``step``."""
+    return float(-curve["eyy"][int(np.flatnonzero(np.asarray(curve["step"]) == step)[0])])
 
 
 def fe2_cells_apart_cell(apart):
@@ -413,8 +416,7 @@ def fe2_localization(out, curve):
     res = {"step": None, "axial_strain": None, "band_angle": None,
            "max_lost_fraction": max(r["lost_fraction"] for r in rows), "end_lost_fraction": rows[-1]["lost_fraction"]}
     if first is not None:
-        k = int(np.flatnonzero(np.asarray(curve["step"]) == first["step"])[0])
-        res.update({"step": int(first["step"]), "axial_strain": float(-curve["eyy"][k]),
+        res.update({"step": int(first["step"]), "axial_strain": _axial_strain_at(curve, first["step"]),
                     "band_angle": first["mean_band_angle_lost"]})
     return res
 

@@ -438,6 +438,10 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     loss = localization.first_loss()
     slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
     first_slack = next((s for s, n in slack if n), None)
+
+    def axial_strain_at(step):
+        return None if step is None else float(-next(r["eyy"] for r in rows if r["step"] == step))
+
     return {
         "out": out,
         "peak_deviator": float(q[k]),
@@ -459,11 +463,11 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "cells_saved": cells,
         # first step where a point's tangent admits a shear band (None: none did)
         "ellipticity_lost_step": None if loss is None else int(loss["step"]),
-        "ellipticity_lost_axial_strain": None if loss is None else float(-next(r["eyy"] for r in rows if r["step"] == loss["step"])),
+        "ellipticity_lost_axial_strain": axial_strain_at(None if loss is None else loss["step"]),
         "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
         "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
         # Gauss points whose tangent is zero (GEM cells come apart; Solver warns of them)
         "no_stiffness_steps": sum(1 for _, n in slack if n),
         "max_no_stiffness_points": max((n for _, n in slack), default=0),
-        "no_stiffness_first_axial_strain": None if first_slack is None else float(-next(r["eyy"] for r in rows if r["step"] == first_slack)),
+        "no_stiffness_first_axial_strain": axial_strain_at(first_slack),
     }
