@@ -129,7 +129,11 @@ class Jump(HyperbolicElastic):
 
 
 def test_newton_stagnation_is_detected(tmp_path):
-    with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton stagnates") as info:
+    """No lateral equilibrium exists: Newton stalls at every sub-step; at the smallest one the
+    jump reads as a collapse (see the Collapse test below), so the points follow the iterates,
+    which does not help either, and the run stops with a clear error."""
+    with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton did not converge in 20 iterations "
+                                               "with the points following the iterates") as info:
         run_biaxial(str(tmp_path), factory=Jump, axial_strain=0.01, steps=2, mesh="1x2", smooth=True,
                     max_cutbacks=1, vtk=False, hdf5=False, plots=False)
     assert info.value.state["step"] == 1
@@ -213,6 +217,41 @@ def test_points_follow_from_a_higher_floor_at_the_smallest_sub_step(tmp_path):
     c = read_curve(str(tmp_path / "last" / "curve.csv"))
     assert np.all(c["residual"][1:] <= 1e-6)
     np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
+
+
+class Collapse(Lock):
+    """Lock with a jump of 0.3 σ3, 0.18 of the pressure: a cell that collapses. Newton stalls at
+    a residual of 0.19 however small the step, above last_follow_tol."""
+
+    jump = 0.3
+
+
+def test_points_follow_a_collapsed_cell_at_the_smallest_sub_step(tmp_path):
+    """A collapse (a stress jump beyond collapse_jump of the pressure, larger than the tangent's
+    prediction for the sub-step): without the rule the run stops at 1/16 of step 1; with it the
+    points follow from the stalled iterate there, every step converges to 1e-6 at lateral
+    equilibrium, and the summary names the collapsed points (all 8: the state is uniform)."""
+    from yade_fe2.curves import read_curve
+
+    kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=4, vtk=False, hdf5=False,
+              plots=False, save_cells="none")
+    run_biaxial(str(tmp_path / "smooth"), factory=Collapse, **kw)
+    Collapse.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
+    try:
+        with pytest.raises(ConvergenceError, match="after 4 cutbacks.*Newton stagnates"):
+            run_biaxial(str(tmp_path / "stop"), factory=Collapse, collapse_jump=None, **kw)
+        with pytest.raises(ConvergenceError, match="after 4 cutbacks.*Newton stagnates"):
+            run_biaxial(str(tmp_path / "high"), factory=Collapse, collapse_jump=0.25, **kw)  # jump 0.18 < 0.25
+        out = run_biaxial(str(tmp_path / "collapse"), factory=Collapse, **kw)
+    finally:
+        Collapse.threshold = math.inf
+    assert out["collapse_steps"] == 1 and out["collapsed_points"] == list(range(8))
+    assert out["last_followed_steps"] == out["followed_steps"] == 1 and out["cutbacks"] == 4
+    c = read_curve(str(tmp_path / "collapse" / "curve.csv"))
+    assert np.all(c["residual"][1:] <= 1e-6)
+    np.testing.assert_allclose(c["sxx"], -S3, rtol=1e-5)
+    with pytest.raises(InputError, match="collapse_jump"):
+        run_biaxial(str(tmp_path / "bad"), factory=Collapse, collapse_jump=-1.0, **kw)
 
 
 class Arctan(HyperbolicElastic):

@@ -54,6 +54,10 @@ def add_parser(sub):
     g.add_argument("--line-search", type=int, default=0,
                    help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
                         "force more than tenfold (default 0: none; 4 is a usual choice)")
+    g.add_argument("--collapse-jump", type=float, default=None,
+                   help="at the smallest sub-step the cells also follow a stalled iterate where a cell has "
+                        "collapsed: its stress jumped by more than this fraction of its pressure beyond its "
+                        "tangent's prediction (default: the solver's, yade_fe2.fe2.model.COLLAPSE_JUMP; 0: never)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
@@ -125,6 +129,7 @@ def run(args):
             **({} if args.follow_tol is None else {"follow_tol": args.follow_tol or None}),
             **({} if args.last_follow_tol is None else {"last_follow_tol": args.last_follow_tol or None}),
             line_search=args.line_search,
+            **({} if args.collapse_jump is None else {"collapse_jump": args.collapse_jump or None}),
         )
     finally:
         close()
@@ -151,4 +156,7 @@ def run(args):
             print(f"Gauss points without stiffness (cells come apart) in {summary['no_stiffness_steps']} steps, "
                   f"at most {summary['max_no_stiffness_points']} at a time, first at axial strain "
                   f"{100 * summary['no_stiffness_first_axial_strain']:.3g} %")
+        if summary["collapse_steps"]:
+            print(f"cells collapsed at Gauss point(s) {', '.join(map(str, summary['collapsed_points']))}: "
+                  f"followed in {summary['collapse_steps']} sub-steps at the smallest step size")
     return summary

@@ -37,7 +37,7 @@ from ..curves import CurveWriter, derived
 from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, Model
+from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, Model
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
@@ -325,6 +325,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
                 follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
+                collapse_jump=COLLAPSE_JUMP,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -362,6 +363,11 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     line_search : int
         Largest number of halvings of a Newton correction that makes a cell fail or multiplies
         the unbalanced force more than tenfold (default 0: none); halvings counted as ``backtracks``.
+    collapse_jump : float or None
+        At the smallest sub-step, the cells also follow a stalled iterate above
+        ``last_follow_tol`` where a cell has collapsed: its stress jumped by more than this
+        fraction of its pressure beyond its tangent's prediction (default 0.1; None: never);
+        counted as ``collapse_steps``, the points listed as ``collapsed_points``.
 
     Returns
     -------
@@ -407,6 +413,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         config["last_follow_tol"] = last_follow_tol
     if line_search != LINE_SEARCH:
         config["line_search"] = line_search  # likewise
+    if collapse_jump != COLLAPSE_JUMP:
+        config["collapse_jump"] = collapse_jump  # likewise
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
@@ -429,7 +437,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                          resume=resume, config=config, observers=observers, tol=tol,
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
                          accept_tol=accept_tol, follow_tol=follow_tol,
-                         last_follow_tol=last_follow_tol, line_search=line_search)
+                         last_follow_tol=last_follow_tol, line_search=line_search,
+                         collapse_jump=collapse_jump)
     if solver is None:
         return None
     rows = curve.rows
@@ -456,6 +465,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "followed_steps": solver.followed_steps,
         "last_followed_steps": solver.last_followed_steps,
         "backtracks": solver.backtracks,
+        # sub-steps followed because a cell collapsed, and the points whose cells did (Solver)
+        "collapse_steps": solver.collapse_steps,
+        "collapsed_points": sorted({k for r in solver.records for k in r.get("collapsed_points", ())}),
         "points": model.n_points,
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),

@@ -26,7 +26,7 @@ from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
 __all__ = ["Model", "Solver", "StepRecord", "no_stiffness", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
-           "BACKTRACK_GROWTH"]
+           "BACKTRACK_GROWTH", "COLLAPSE_JUMP"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
@@ -36,6 +36,9 @@ FOLLOW_TOL = 1e-3
 #: default limit that replaces FOLLOW_TOL at the smallest sub-step, where a stall would stop the
 #: run (:class:`Solver`)
 LAST_FOLLOW_TOL = 3e-2
+#: default least stress jump, as a fraction of a point's pressure, that marks its cell as
+#: collapsed at the smallest sub-step, where the points then follow the iterates (:class:`Solver`)
+COLLAPSE_JUMP = 0.1
 #: default largest number of halvings of a Newton correction (:class:`Solver`): none
 LINE_SEARCH = 0
 #: a Newton correction is halved when it multiplies the unbalanced force by more than this (:class:`Solver`)
@@ -295,6 +298,7 @@ class StepRecord:
     substeps: int
     cutbacks: int
     wall_time: float            # since the start of the run (resumed runs included) [s]
+    collapsed_points: tuple = ()  # points whose collapse was followed in the step (see Solver)
 
 
 class Solver:
@@ -330,6 +334,21 @@ class Solver:
     way with it (the rule acts only where the run would have stopped), so a run stopped by an
     earlier version resumes as if it had run with it. Such sub-steps are also counted in
     :attr:`last_followed_steps` and logged as warnings.
+
+    A cell can also *collapse*: at a marginally stable equilibrium (a force chain about to
+    buckle) a strain increment past a few 1e-5 sends it to another state, its stress jumping by
+    a large part of its pressure, far beyond what its tangent predicts. Smaller sub-steps then
+    do not lower the residual (the heterogeneous 4 × 8 mesh-study run stalled at 4e-2 from 1/8
+    to 1/64 of its step 13, where one 50-grain cell lost 0.25 of its 0.59 MPa under a strain
+    increment of 1.5e-4, and kept its stress under 1.5e-5). At the smallest sub-step, an
+    iterate at which Newton stalls above ``last_follow_tol`` is followed all the same if a point
+    there has collapsed: its stress differs from its committed stress plus tangent times strain
+    increment by more than ``collapse_jump`` times its committed pressure, and by more than that
+    tangent prediction changes it. The collapse then stays in the cell's
+    history, and the step ends in equilibrium to ``tol`` as with any following. Such sub-steps
+    are counted in :attr:`collapse_steps` too, their points are listed in the step summaries
+    (``collapsed_points``), and a warning names them. As with ``last_follow_tol``, the rule acts
+    only where the run would have stopped.
 
     With ``line_search`` > 0 (off by default), Newton corrections are damped by backtracking:
     where the iterate a correction leads to makes a point fail (a cell that cannot reach
@@ -382,6 +401,9 @@ class Solver:
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
+    collapse_jump : float, optional
+        Least stress jump beyond the tangent's prediction, as a fraction of a point's committed
+        pressure, that marks a collapsed cell (see above; default 0.1); None: never follow for it.
     line_search : int
         Largest number of halvings of one Newton correction (see above; default 0: none).
     backtrack_growth : float
@@ -399,7 +421,7 @@ class Solver:
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
                  accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
-                 line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH):
+                 line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH, collapse_jump=COLLAPSE_JUMP):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -425,6 +447,11 @@ class Solver:
         self.last_follow_tol = None if last_follow_tol is None else float(last_follow_tol)
         self.followed_steps = 0
         self.last_followed_steps = 0
+        if collapse_jump is not None and not (isinstance(collapse_jump, (int, float, np.number)) and collapse_jump > 0):
+            raise InputError(f"collapse_jump must be a number > 0 or None, got {collapse_jump!r}")
+        self.collapse_jump = None if collapse_jump is None else float(collapse_jump)
+        self.collapse_steps = 0
+        self._step_collapsed = set()
         if not (isinstance(line_search, (int, np.integer)) and 0 <= line_search <= 30):
             raise InputError(f"line_search must be an integer in 0..30 (halvings of a Newton correction), "
                              f"got {line_search!r}")
@@ -476,6 +503,8 @@ class Solver:
             "loose_steps": self.loose_steps,
             "followed_steps": self.followed_steps,
             "last_followed_steps": self.last_followed_steps,
+            "collapse_steps": self.collapse_steps,
+            "step_collapsed": sorted(self._step_collapsed),
             "backtracks": self.backtracks,
         }
 
@@ -486,6 +515,8 @@ class Solver:
         self.loose_steps = s.get("loose_steps", 0)
         self.followed_steps = s.get("followed_steps", 0)
         self.last_followed_steps = s.get("last_followed_steps", 0)
+        self.collapse_steps = s.get("collapse_steps", 0)
+        self._step_collapsed = set(s.get("step_collapsed", ()))
         self.backtracks = s.get("backtracks", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
@@ -498,7 +529,8 @@ class Solver:
         return {"step": rec.step, "lam": rec.lam, "iterations": rec.iterations,
                 "residuals": list(rec.residuals), "substeps": rec.substeps,
                 "cutbacks": rec.cutbacks, "wall_time": rec.wall_time,
-                "no_stiffness_points": [int(k) for k in np.flatnonzero(rec.no_stiffness)]}
+                "no_stiffness_points": [int(k) for k in np.flatnonzero(rec.no_stiffness)],
+                "collapsed_points": list(rec.collapsed_points)}
 
     def _wall(self):
         return self.wall_base + (time.perf_counter() - self._t0)
@@ -648,10 +680,22 @@ class Solver:
                 stress, tangent, fint, res = again_at_best()
                 if res <= self.tol:
                     return u, stress, tangent, fint, fext, iterations, residuals
-            if following is None and follow_tol is not None and res <= follow_tol:
-                (log.warning if last else log.info)(
-                    "step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e%s", self.step + 1,
-                    lam, stall, res, " (smallest sub-step: last_follow_tol)" if last else "")
+            collapsed = ()
+            if (following is None and follow_tol is not None and res > follow_tol and self.collapse_jump is not None
+                    and self.level >= self.max_cutbacks):
+                collapsed, jumps = self._collapses(m.strain(u - base), stress)
+            if following is None and follow_tol is not None and (res <= follow_tol or len(collapsed)):
+                if len(collapsed):
+                    log.warning("step %d  λ=%.6g  %s: the cell of point(s) %s collapsed (stress jump %s of its "
+                                "pressure beyond its tangent's prediction); the points follow the iterates from "
+                                "residual %.3e", self.step + 1, lam, stall, ", ".join(map(str, collapsed)),
+                                ", ".join(f"{j:.2f}" for j in jumps), res)
+                    self.collapse_steps += 1
+                    self._step_collapsed.update(int(k) for k in collapsed)
+                else:
+                    (log.warning if last else log.info)(
+                        "step %d  λ=%.6g  %s: the points follow the iterates from residual %.3e%s", self.step + 1,
+                        lam, stall, res, " (smallest sub-step: last_follow_tol)" if last else "")
                 self.points.snapshot()
                 self.points.commit()
                 base, following = u, len(residuals) - 1
@@ -670,6 +714,17 @@ class Solver:
                             self.step + 1, stall, res, self.accept_tol)
                 return u, stress, tangent, fint, fext, iterations, residuals
             raise ConvergenceError(stall, residual=res)
+
+    def _collapses(self, dstrain, stress):
+        """Points whose ``stress`` after ``dstrain`` from the committed state has collapsed (see
+        the class docstring), and their jumps as fractions of their committed pressures."""
+        pred = np.einsum("pij,pj->pi", self.tangent, dstrain)
+        p0 = -0.5 * (self.stress[:, 0] + self.stress[:, 1])
+        scale = np.where(p0 > 0, p0, np.inf)
+        jump = np.linalg.norm(stress - self.stress - pred, axis=1) / scale
+        beyond = jump * scale > np.linalg.norm(pred, axis=1)
+        where = np.flatnonzero((jump > self.collapse_jump) & beyond)
+        return where, jump[where]
 
     def _advance(self):
         """Run the current load step to its end (with cutbacks); commits every sub-step."""
@@ -711,7 +766,7 @@ class Solver:
             tangent=tangent, ellipticity=ellipticity(tangent), no_stiffness=no_stiffness(tangent),
             reactions=self.fint - m.external_force(lam), fields=self.points.fields(),
             iterations=self._step_iters, residuals=list(self._step_res), substeps=self._step_sub,
-            cutbacks=self._step_cut, wall_time=self._wall(),
+            cutbacks=self._step_cut, wall_time=self._wall(), collapsed_points=tuple(sorted(self._step_collapsed)),
         )
         if rec.no_stiffness.any():
             where = np.flatnonzero(rec.no_stiffness)
@@ -720,6 +775,7 @@ class Solver:
                         "the macro equilibrium there rests on the points around them", self.step, len(where),
                         ", ".join(map(str, where[:10])) + (" ..." if len(where) > 10 else ""))
         self._step_iters, self._step_res, self._step_sub, self._step_cut = 0, [], 0, 0
+        self._step_collapsed = set()
         for o in self.observers:
             o.record(self, rec)
         self.records.append(self._summary(rec))
