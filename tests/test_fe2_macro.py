@@ -128,15 +128,20 @@ class Jump(HyperbolicElastic):
         return stress + (S3 if strain[0] > 0.001 else 0.0) * np.array([1.0, 0.0, 0.0]), tangent
 
 
-def test_newton_stagnation_is_detected(tmp_path):
+@pytest.mark.parametrize("last_follow_iter", [None, 25])
+def test_newton_stagnation_is_detected(tmp_path, last_follow_iter):
     """No lateral equilibrium exists: Newton stalls at every sub-step; at the smallest one the
     jump reads as a collapse (see the Collapse test below), so the points follow the iterates,
-    which does not help either, and the run stops with a clear error."""
-    with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton did not converge in 20 iterations "
+    which does not help either, for last_follow_iter iterations (default 3 × max_iter = 60), and
+    the run stops with a clear error."""
+    n = 60 if last_follow_iter is None else last_follow_iter
+    with pytest.raises(ConvergenceError, match=f"after 1 cutbacks.*Newton did not converge in {n} iterations "
                                                "with the points following the iterates") as info:
         run_biaxial(str(tmp_path), factory=Jump, axial_strain=0.01, steps=2, mesh="1x2", smooth=True,
-                    max_cutbacks=1, vtk=False, hdf5=False, plots=False)
+                    max_cutbacks=1, vtk=False, hdf5=False, plots=False, last_follow_iter=last_follow_iter)
     assert info.value.state["step"] == 1
+    with pytest.raises(InputError, match="last_follow_iter"):
+        run_biaxial(str(tmp_path / "bad"), factory=Jump, max_iter=20, last_follow_iter=10)
 
 
 class Lock(Jump):

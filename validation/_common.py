@@ -365,6 +365,25 @@ def fe2_followed_steps(out):
     return int(s.get("followed_steps", 0)), int(s.get("last_followed_steps", 0))
 
 
+def fe2_collapses(out):
+    """Collapsed cells of the FE² run in ``out`` (to its last checkpoint) that the points followed
+    at the smallest sub-step (:class:`yade_fe2.fe2.model.Solver`, ``collapse_jump``):
+    ``{"steps": sub-steps followed for a collapse, "points": the Gauss points}``; runs made
+    before the rule count none."""
+    from yade_fe2.fe2.checkpoint import load_checkpoint
+
+    s = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
+    points = {int(k) for r in s["records"] for k in r.get("collapsed_points", ())} | set(s.get("step_collapsed", ()))
+    return {"steps": int(s.get("collapse_steps", 0)), "points": sorted(points)}
+
+
+def fe2_collapses_cell(collapses):
+    """A table cell for :func:`fe2_collapses`'s result."""
+    if not collapses["steps"]:
+        return "none"
+    return f"{collapses['steps']} (point{'s' if len(collapses['points']) > 1 else ''} {', '.join(map(str, collapses['points']))})"
+
+
 def fe2_cells_apart(out, curve):
     """Gauss points of the FE² run in ``out`` whose cells came apart (a zero committed tangent,
     :func:`yade_fe2.fe2.model.no_stiffness`), from the tangents in its ``results.h5`` (so runs

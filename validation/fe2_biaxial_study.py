@@ -93,6 +93,7 @@ def main(argv=None):
         summary["followed_steps"], summary["last_followed_steps"] = C.fe2_followed_steps(out)
         summary["localization"] = C.fe2_localization(out, curve)
         summary["cells_apart"] = C.fe2_cells_apart(out, curve)
+        summary["collapses"] = C.fe2_collapses(out)
         runs[s3] = {"summary": summary, "curve": curve, "out": out}
 
     C.plot_fe2_curves({f"σ3 = {s3 / 1e6:g} MPa": r["curve"] for s3, r in runs.items()}, os.path.join(results, "curves.png"))
@@ -136,7 +137,8 @@ def main(argv=None):
              f"{100 * float(np.max(r['curve']['ev'])):.3f}", f"{100 * float(r['curve']['ev'][-1]):.3f}",
              f"{r['summary']['steps_done']} / {steps}", r["summary"]["newton_iterations"], f"{r['summary']['wall_time']:.0f}",
              f"{r['summary']['followed_steps']} ({r['summary']['last_followed_steps']})",
-             C.fe2_localization_cell(r["summary"]["localization"]), C.fe2_cells_apart_cell(r["summary"]["cells_apart"])]
+             C.fe2_localization_cell(r["summary"]["localization"]), C.fe2_cells_apart_cell(r["summary"]["cells_apart"]),
+             C.fe2_collapses_cell(r["summary"]["collapses"])]
             + ([r["summary"]["loose_steps"]] if args.accept_tol is not None else [])
             for s3, r in runs.items()]
     lines = [f"# FE² biaxial tests{' (quick)' if q else ''}: σ3 = 0.2, 0.3, 0.4 MPa", "",
@@ -155,7 +157,7 @@ def main(argv=None):
              C.md_table(["σ3 [MPa]", "peak q [MPa]", "at ε_y [%]", "max contraction ε_v [%]", "final ε_v [%]",
                          "steps done", "Newton iterations", "wall [s]", "followed steps",
                          "first loss of ellipticity at ε_y [%] (band angle; share of the specimen lost: max, end)",
-                         "cells come apart: most at a step"]
+                         "cells come apart: most at a step", "collapsed cells followed: sub-steps (points)"]
                         + (["loose steps"] if args.accept_tol is not None else []), rows), "",
              *[f"- σ3 = {s3 / 1e6:g} MPa stopped: {r['summary']['failure']}" for s3, r in runs.items()
                if r["summary"]["failure"]], "",
@@ -180,6 +182,10 @@ def main(argv=None):
              "tangent, yade_fe2.fe2.model.no_stiffness, from the run's results.h5): where the macro strain "
              "expands a cell past its loosest packing, as it does in a dilating band of elements; the most at "
              "one step, the steps with any and the first.", "",
+             "Collapsed cells followed: sub-steps where Newton stalled at the smallest sub-step because a cell "
+             "collapsed (its stress jumped by more than 0.1 of its pressure beyond its tangent's prediction), so "
+             "the cells followed the iterates (yade_fe2.fe2.model.Solver, collapse_jump), and the Gauss points "
+             "of those cells; 'none' also for runs made before the rule.", "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
              "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:

@@ -90,11 +90,12 @@ def main(argv=None):
                         "newton_iterations": int(np.sum(c["iterations"])), "wall_time": float(c["wall_time"][-1]),
                         "band_contrast": final_band_contrast(r["out"]),
                         "localization": C.fe2_localization(r["out"], c),
-                        "cells_apart": C.fe2_cells_apart(r["out"], c)}
+                        "cells_apart": C.fe2_cells_apart(r["out"], c), "collapses": C.fe2_collapses(r["out"])}
         rows.append([mesh, f"{c['q'][k] / 1e6:.4f}", f"{100 * -c['eyy'][k]:.2f}", f"{len(c['q']) - 1} / {steps}",
                      f"{100 * diff1:.2f} %", f"{100 * diff:.2f} %", f"{record[mesh]['band_contrast']:.2f}",
                      C.fe2_localization_cell(record[mesh]["localization"]),
                      C.fe2_cells_apart_cell(record[mesh]["cells_apart"]),
+                     C.fe2_collapses_cell(record[mesh]["collapses"]),
                      int(np.sum(c["iterations"])), f"{c['wall_time'][-1]:.0f}"])
     lines = [f"# FE² mesh study{' (quick)' if q else ''}{', heterogeneous cells' if args.heterogeneous else ''}", "",
              f"Rough platens, σ3 = 0.2 MPa, "
@@ -106,7 +107,8 @@ def main(argv=None):
              C.md_table(["mesh", "peak q [MPa]", "at ε_y [%]", "steps done", f"max |Δq|/q to {meshes[-1]} up to ε_y = 1 %",
                          "the same up to the peak", "band contrast (end)",
                          "first loss of ellipticity at ε_y [%] (band angle; share lost: max, end)",
-                         "cells come apart: most at a step", "Newton iterations", "wall [s]"], rows), "",
+                         "cells come apart: most at a step", "collapsed cells followed: sub-steps (points)",
+                         "Newton iterations", "wall [s]"], rows), "",
              *[f"- {m} stopped: {r['failure']}" for m, r in runs.items() if r["failure"]], "",
              "Read: up to 1 % the coarser meshes should approach the finest; beyond it the peak and the softening "
              "depend on the mesh (no regularisation of localisation, as in the paper). curves.png overlays the curves; "
@@ -115,7 +117,10 @@ def main(argv=None):
              "localization.csv), the mean band angle of those points to σ3, and the volume share of the specimen "
              "whose cells admit one (largest, and at the end). Cells come apart: Gauss points whose cell has no "
              "load-bearing contact left (zero stress and tangent, from the run's results.h5; see "
-             "fe2_biaxial_study.py).", ""]
+             "fe2_biaxial_study.py). Collapsed cells followed: sub-steps where Newton stalled at the smallest "
+             "sub-step because a cell collapsed (its stress jumped by more than 0.1 of its pressure beyond its "
+             "tangent's prediction), so the cells followed the iterates (yade_fe2.fe2.model.Solver, collapse_jump), "
+             "and the Gauss points of those cells.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(lines))
     C.write_json(record, os.path.join(results, "table.json"))

@@ -54,6 +54,8 @@ def add_parser(sub):
     g.add_argument("--line-search", type=int, default=0,
                    help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
                         "force more than tenfold (default 0: none; 4 is a usual choice)")
+    g.add_argument("--last-follow-iter", type=int, default=None,
+                   help="iterations allowed while the cells follow at the smallest sub-step (default 3 x --max-iter)")
     g.add_argument("--collapse-jump", type=float, default=None,
                    help="at the smallest sub-step the cells also follow a stalled iterate where a cell has "
                         "collapsed: its stress jumped by more than this fraction of its pressure beyond its "
@@ -130,6 +132,7 @@ def run(args):
             **({} if args.last_follow_tol is None else {"last_follow_tol": args.last_follow_tol or None}),
             line_search=args.line_search,
             **({} if args.collapse_jump is None else {"collapse_jump": args.collapse_jump or None}),
+            last_follow_iter=args.last_follow_iter,
         )
     finally:
         close()

@@ -325,7 +325,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
                 follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
-                collapse_jump=COLLAPSE_JUMP,
+                collapse_jump=COLLAPSE_JUMP, last_follow_iter=None,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -368,6 +368,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         ``last_follow_tol`` where a cell has collapsed: its stress jumped by more than this
         fraction of its pressure beyond its tangent's prediction (default 0.1; None: never);
         counted as ``collapse_steps``, the points listed as ``collapsed_points``.
+    last_follow_iter : int or None
+        Iterations allowed while the cells follow at the smallest sub-step (default None:
+        3 × ``max_iter``).
 
     Returns
     -------
@@ -415,6 +418,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         config["line_search"] = line_search  # likewise
     if collapse_jump != COLLAPSE_JUMP:
         config["collapse_jump"] = collapse_jump  # likewise
+    if last_follow_iter is not None:
+        config["last_follow_iter"] = last_follow_iter  # likewise
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
@@ -438,7 +443,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
                          accept_tol=accept_tol, follow_tol=follow_tol,
                          last_follow_tol=last_follow_tol, line_search=line_search,
-                         collapse_jump=collapse_jump)
+                         collapse_jump=collapse_jump, last_follow_iter=last_follow_iter)
     if solver is None:
         return None
     rows = curve.rows

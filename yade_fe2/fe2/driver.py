@@ -23,7 +23,8 @@ def _check_config(saved, current):
 def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=None, resume=False,
                 config=None, observers=(), tol=1e-6, max_iter=20, max_cutbacks=6, progress=None,
                 comm=None, start_method="fork", accept_tol=None, follow_tol=FOLLOW_TOL,
-                last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH, collapse_jump=COLLAPSE_JUMP):
+                last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH, collapse_jump=COLLAPSE_JUMP,
+                last_follow_iter=None):
     """Solve a macro problem with the point laws made by ``factory``.
 
     Parameters
@@ -49,7 +50,8 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
         Parameters that define the run (compared on resume).
     observers : list or callable
         Output writers, or ``points -> list`` of them (for writers that need the point set).
-    tol, max_iter, max_cutbacks, progress, accept_tol, follow_tol, last_follow_tol, line_search, collapse_jump
+    tol, max_iter, max_cutbacks, progress, accept_tol, follow_tol, last_follow_tol, line_search, collapse_jump,
+    last_follow_iter
         See :class:`~yade_fe2.fe2.model.Solver`.
 
     Returns
@@ -99,7 +101,8 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
         solver = Solver(model, points, steps, tol=tol, max_iter=max_iter, max_cutbacks=max_cutbacks,
                         observers=obs, checkpoint=checkpoint, config=config, progress=progress,
                         accept_tol=accept_tol, follow_tol=follow_tol,
-                        last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump)
+                        last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump,
+                        last_follow_iter=last_follow_iter)
         solver.run(resume_from=saved)
         return solver
     finally:

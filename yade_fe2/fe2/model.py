@@ -333,7 +333,12 @@ class Solver:
     ends in equilibrium to ``tol``. A step that converged before this rule converges the same
     way with it (the rule acts only where the run would have stopped), so a run stopped by an
     earlier version resumes as if it had run with it. Such sub-steps are also counted in
-    :attr:`last_followed_steps` and logged as warnings.
+    :attr:`last_followed_steps` and logged as warnings. There the following may also take up to
+    ``last_follow_iter`` iterations (default 3 × ``max_iter``) instead of ``max_iter``: in a
+    fine mesh past the peak the cells go on rearranging while they follow, some collapsing one
+    after another, each raising the residual again (the heterogeneous 8 × 16 mesh-study run
+    stopped at 2.6 % after 20 such iterations, its residuals wandering between 2e-5 and 2e-2, and
+    with 60 it completes the 4 %, every step at ``tol``).
 
     A cell can also *collapse*: at a marginally stable equilibrium (a force chain about to
     buckle) a strain increment past a few 1e-5 sends it to another state, its stress jumping by
@@ -401,6 +406,9 @@ class Solver:
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
+    last_follow_iter : int, optional
+        Largest number of iterations while the points follow at the smallest sub-step (see above;
+        default None: 3 × ``max_iter``). Must be >= ``max_iter``.
     collapse_jump : float, optional
         Least stress jump beyond the tangent's prediction, as a fraction of a point's committed
         pressure, that marks a collapsed cell (see above; default 0.1); None: never follow for it.
@@ -421,7 +429,8 @@ class Solver:
     def __init__(self, model, points, steps, tol=1e-6, max_iter=20, max_cutbacks=6,
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
                  accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
-                 line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH, collapse_jump=COLLAPSE_JUMP):
+                 line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH, collapse_jump=COLLAPSE_JUMP,
+                 last_follow_iter=None):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -447,6 +456,11 @@ class Solver:
         self.last_follow_tol = None if last_follow_tol is None else float(last_follow_tol)
         self.followed_steps = 0
         self.last_followed_steps = 0
+        if last_follow_iter is None:
+            last_follow_iter = 3 * max_iter
+        if not (isinstance(last_follow_iter, (int, np.integer)) and last_follow_iter >= max_iter):
+            raise InputError(f"last_follow_iter must be an integer >= max_iter = {max_iter!r}, got {last_follow_iter!r}")
+        self.last_follow_iter = int(last_follow_iter)
         if collapse_jump is not None and not (isinstance(collapse_jump, (int, float, np.number)) and collapse_jump > 0):
             raise InputError(f"collapse_jump must be a number > 0 or None, got {collapse_jump!r}")
         self.collapse_jump = None if collapse_jump is None else float(collapse_jump)
@@ -659,8 +673,9 @@ class Solver:
             listed = ", ".join(f"{r:.2e}" for r in residuals)
             stall = None
             if following is not None:
-                if len(residuals) - following > self.max_iter:
-                    stall = (f"Newton did not converge in {self.max_iter} iterations with the points "
+                budget = self.last_follow_iter if self.level >= self.max_cutbacks else self.max_iter
+                if len(residuals) - following > budget:
+                    stall = (f"Newton did not converge in {budget} iterations with the points "
                              f"following the iterates (residuals {listed})")
             elif iterations >= self.max_iter:
                 stall = f"Newton did not converge in {self.max_iter} iterations (residuals {listed})"
