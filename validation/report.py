@@ -215,9 +215,15 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   φ = 25° and 15°, and the 2 × 4 ones (100- and 50-grain cells). On older builds, as their
   headers say: the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison.
   The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
-  0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs now stop at 3.1 % and 2.6 % (the macro
-  Newton stagnating at the smallest sub-step), where a7ac3a632d and bfd53aceac completed all
-  four meshes; not investigated. The machine's
+  0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs stopped at 3.1 % and 2.6 %, where
+  a7ac3a632d and bfd53aceac completed all four meshes. Checked: these are other post-peak
+  paths from the cells' round-off (the earlier builds, resumed from the new checkpoints, stop
+  the same way). At 4 × 8 one cell collapses, losing 0.25 of its 0.59 MPa under a 1.5e-4
+  strain increment (not under 1.5e-5). At 8 × 16 cells keep collapsing and rearranging while
+  they follow the Newton iterates. With two new rules of the macro solver at the smallest
+  sub-step (it follows a collapsed cell whatever the residual, and following may take 60
+  iterations), both complete the 4 % when resumed (4 × 8: 0.4126 MPa peak as before; 8 × 16:
+  q = 0.296 MPa at 4 %, 8 cells come apart there). The machine's
   speed varied by up to 1.8× between hours (the peer's reduced step took 14.0 s at 14:27 and
   24.9 s at 17:47), so the speed ratios below move with the hour; the iteration counts do not.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
@@ -256,7 +262,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
     (8 × 16, identical cells; 1.70 with random cells) against the DEM's 3.71, although their
     cells admit bands from 0.75–1.25 % on. On a7ac3a632d every heterogeneous mesh completed
-    the 4 % (not on d5cadb574f, above). The
+    the 4 %, and so on d5cadb574f with the new rules (above). The
     8 × 16 run had stopped at 2.5 %: one cell failed every trial, however small, because its
     closing bound counted the 27 % stretch since its candidates were made against the largest
     margin. The GEM now makes them again there. Past 2.5 % the 8 × 16 curve depends on the
