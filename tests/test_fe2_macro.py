@@ -315,6 +315,27 @@ def test_line_search_halves_corrections_that_fail_a_point_or_blow_up_the_residua
     np.testing.assert_allclose([a["exx"][-1], a["syy"][-1]], [b["exx"][-1], b["syy"][-1]], rtol=1e-4)
 
 
+def test_max_strain_change_scales_a_correction_that_would_leave_the_law(tmp_path):
+    """The same overshoot of Arctan (a correction of 5.5e-3 in ε_xx, from x = 2 to -3.5, where a
+    point fails): with max_strain_change = 2e-3 the correction is scaled to x = 0 and the step
+    converges without a cutback, to the lateral equilibrium of the cut-back run; with the
+    default (1e-2) the correction is untouched and the step is cut back as before."""
+    from yade_fe2.curves import read_curve
+
+    kw = dict(axial_strain=0.01, steps=1, mesh="1x1", smooth=True, vtk=False, hdf5=False, plots=False,
+              save_cells="none")
+    plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, **kw)
+    capped = run_biaxial(str(tmp_path / "capped"), factory=Arctan, max_strain_change=2e-3, **kw)
+    assert plain["cutbacks"] >= 1 and plain["capped_corrections"] == 0
+    assert capped["cutbacks"] == 0 and capped["capped_corrections"] >= 1
+    a, b = read_curve(str(tmp_path / "capped" / "curve.csv")), read_curve(str(tmp_path / "plain" / "curve.csv"))
+    assert a["residual"][-1] <= 1e-6
+    np.testing.assert_allclose(a["sxx"], -S3, rtol=1e-5)
+    np.testing.assert_allclose([a["exx"][-1], a["syy"][-1]], [b["exx"][-1], b["syy"][-1]], rtol=1e-4)
+    with pytest.raises(InputError, match="max_strain_change"):
+        run_biaxial(str(tmp_path / "bad"), factory=Arctan, max_strain_change=0.0, **kw)
+
+
 def test_point_sets_roll_back_to_their_snapshot():
     """snapshot() keeps the committed laws; rollback() returns to them after further commits."""
     from yade_fe2.fe2.points import ProcessPoints

@@ -54,6 +54,9 @@ def add_parser(sub):
     g.add_argument("--line-search", type=int, default=0,
                    help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
                         "force more than tenfold (default 0: none; 4 is a usual choice)")
+    g.add_argument("--max-strain-change", type=float, default=None,
+                   help="largest change of a Gauss point's strain by one Newton correction; larger ones are "
+                        "scaled down (default: the solver's, yade_fe2.fe2.model.MAX_STRAIN_CHANGE; 0: no limit)")
     g.add_argument("--last-follow-iter", type=int, default=None,
                    help="iterations allowed while the cells follow at the smallest sub-step (default 3 x --max-iter)")
     g.add_argument("--collapse-jump", type=float, default=None,
@@ -133,6 +136,7 @@ def run(args):
             line_search=args.line_search,
             **({} if args.collapse_jump is None else {"collapse_jump": args.collapse_jump or None}),
             last_follow_iter=args.last_follow_iter,
+            **({} if args.max_strain_change is None else {"max_strain_change": args.max_strain_change or None}),
         )
     finally:
         close()

@@ -37,7 +37,7 @@ from ..curves import CurveWriter, derived
 from ..errors import InputError
 from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, Model
+from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Model
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
@@ -325,7 +325,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
                 follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
-                collapse_jump=COLLAPSE_JUMP, last_follow_iter=None,
+                collapse_jump=COLLAPSE_JUMP, last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE,
                 **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
@@ -371,6 +371,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     last_follow_iter : int or None
         Iterations allowed while the cells follow at the smallest sub-step (default None:
         3 × ``max_iter``).
+    max_strain_change : float or None
+        Largest change of a Gauss point's strain by one Newton correction; larger ones are
+        scaled down to it (default 1e-2; None: no limit), counted as ``capped_corrections``.
 
     Returns
     -------
@@ -420,6 +423,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         config["collapse_jump"] = collapse_jump  # likewise
     if last_follow_iter is not None:
         config["last_follow_iter"] = last_follow_iter  # likewise
+    if max_strain_change != MAX_STRAIN_CHANGE:
+        config["max_strain_change"] = max_strain_change  # likewise
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
@@ -443,7 +448,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                          max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
                          accept_tol=accept_tol, follow_tol=follow_tol,
                          last_follow_tol=last_follow_tol, line_search=line_search,
-                         collapse_jump=collapse_jump, last_follow_iter=last_follow_iter)
+                         collapse_jump=collapse_jump, last_follow_iter=last_follow_iter,
+                         max_strain_change=max_strain_change)
     if solver is None:
         return None
     rows = curve.rows
@@ -470,6 +476,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "followed_steps": solver.followed_steps,
         "last_followed_steps": solver.last_followed_steps,
         "backtracks": solver.backtracks,
+        "capped_corrections": solver.capped_corrections,
         # sub-steps followed because a cell collapsed, and the points whose cells did (Solver)
         "collapse_steps": solver.collapse_steps,
         "collapsed_points": sorted({k for r in solver.records for k in r.get("collapsed_points", ())}),

@@ -26,7 +26,8 @@ from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
 __all__ = ["Model", "Solver", "StepRecord", "no_stiffness", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
-           "BACKTRACK_GROWTH", "COLLAPSE_JUMP"]
+           "BACKTRACK_GROWTH", "COLLAPSE_JUMP",
+           "MAX_STRAIN_CHANGE"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
@@ -39,6 +40,9 @@ LAST_FOLLOW_TOL = 3e-2
 #: default least stress jump, as a fraction of a point's pressure, that marks its cell as
 #: collapsed at the smallest sub-step, where the points then follow the iterates (:class:`Solver`)
 COLLAPSE_JUMP = 0.1
+#: default largest change of a Gauss point's strain (any component) by one Newton correction
+#: (:class:`Solver`); larger corrections are scaled down to it
+MAX_STRAIN_CHANGE = 1e-2
 #: default largest number of halvings of a Newton correction (:class:`Solver`): none
 LINE_SEARCH = 0
 #: a Newton correction is halved when it multiplies the unbalanced force by more than this (:class:`Solver`)
@@ -368,6 +372,16 @@ class Solver:
     2.5 % to 4 % both complete, the search with 1405 iterations and 137 halvings against 1012
     iterations without it, and the two paths differ by up to 15 % in q at a step (3 % at 4 %).
 
+    A Newton correction that would change some Gauss point's strain by more than
+    ``max_strain_change`` (any component; default 1e-2, four times a whole step of the
+    mesh-study runs) is scaled down to that: where the macro stiffness is nearly singular (cells
+    softening and coming apart in a band), a full correction can throw a cell far outside small
+    strain. On the identical-cell 8 × 16 mesh-study run, a correction while the cells followed
+    the iterates asked point 469 for a strain increment of (0.58, −0.31, −1.31); its cell
+    then failed every trial ("grains moved beyond the candidate margin") and the run stopped at
+    λ = 0.990. Scaled corrections are counted in :attr:`capped_corrections` and logged.
+    Corrections below the limit are untouched, so a run that never reaches it runs as before.
+
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
     ``accept_tol``, or else the best iterate of the step if its residual is:
@@ -406,6 +420,9 @@ class Solver:
         points follow the iterates (see above; default 1e-3); None never. Must be >= ``tol``.
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
+    max_strain_change : float, optional
+        Largest strain change of a Gauss point by one Newton correction (see above; default
+        1e-2); None: no limit.
     last_follow_iter : int, optional
         Largest number of iterations while the points follow at the smallest sub-step (see above;
         default None: 3 × ``max_iter``). Must be >= ``max_iter``.
@@ -430,7 +447,7 @@ class Solver:
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
                  accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
                  line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH, collapse_jump=COLLAPSE_JUMP,
-                 last_follow_iter=None):
+                 last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -474,6 +491,11 @@ class Solver:
             raise InputError(f"backtrack_growth must be a number > 1, got {backtrack_growth!r}")
         self.backtrack_growth = float(backtrack_growth)
         self.backtracks = 0
+        if max_strain_change is not None and not (isinstance(max_strain_change, (int, float, np.number))
+                                                  and max_strain_change > 0):
+            raise InputError(f"max_strain_change must be a number > 0 or None, got {max_strain_change!r}")
+        self.max_strain_change = None if max_strain_change is None else float(max_strain_change)
+        self.capped_corrections = 0
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -520,6 +542,7 @@ class Solver:
             "collapse_steps": self.collapse_steps,
             "step_collapsed": sorted(self._step_collapsed),
             "backtracks": self.backtracks,
+            "capped_corrections": self.capped_corrections,
         }
 
     def _restore(self, s):
@@ -532,6 +555,7 @@ class Solver:
         self.collapse_steps = s.get("collapse_steps", 0)
         self._step_collapsed = set(s.get("step_collapsed", ()))
         self.backtracks = s.get("backtracks", 0)
+        self.capped_corrections = s.get("capped_corrections", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -611,6 +635,14 @@ class Solver:
             """The next iterate from ``u`` and its state, by the backtracking line search."""
             nonlocal iterations
             du = self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
+            if self.max_strain_change is not None:
+                largest = float(np.abs(m.strain(du)).max())
+                if largest > self.max_strain_change:
+                    self.capped_corrections += 1
+                    log.info("step %d  λ=%.6g  iteration %d: the Newton correction changes a point's strain by "
+                             "%.3g, scaled down to max_strain_change %.3g", self.step + 1, lam, iterations,
+                             largest, self.max_strain_change)
+                    du *= self.max_strain_change / largest
             before = unbalanced(fint)
             for halvings in range(self.line_search + 1):
                 iterations += 1
