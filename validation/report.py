@@ -210,7 +210,10 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   the numerics of af8e5f735d; the collider fix of that evening changes nothing the cell-level
   studies meet): localization_study.py, gem_vs_dem.py, bench_cell.py, bench_fe2.py and its
   `--quick` mode, peer_study.py, and mesh_study.py with identical cells. The 8 × 16 run of
-  mesh_study.py had crashed there in YADE's collider; it was resumed with the fix. On
+  mesh_study.py had crashed there in YADE's collider; it was resumed with the fix, stopped at
+  λ = 0.990 of its last step (a Newton correction asked a cell for a strain increment of
+  order 1), and completes the 4 % with the macro solver's cap on a correction's strain change
+  (q = 0.363 MPa at 4 %). On
   af8e5f735d (the same numerics): the 4 × 8 fe2_biaxial_study.py with 200-grain cells at
   φ = 25° and 15°, and the 2 × 4 ones (100- and 50-grain cells). On older builds, as their
   headers say: the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison.
