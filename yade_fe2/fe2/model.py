@@ -26,8 +26,7 @@ from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
 __all__ = ["Model", "Solver", "StepRecord", "no_stiffness", "ELEMENTS", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
-           "BACKTRACK_GROWTH", "COLLAPSE_JUMP",
-           "MAX_STRAIN_CHANGE"]
+           "BACKTRACK_GROWTH", "COLLAPSE_JUMP", "MAX_STRAIN_CHANGE"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
@@ -767,11 +766,9 @@ class Solver:
         the class docstring), and their jumps as fractions of their committed pressures."""
         pred = np.einsum("pij,pj->pi", self.tangent, dstrain)
         p0 = -0.5 * (self.stress[:, 0] + self.stress[:, 1])
-        scale = np.where(p0 > 0, p0, np.inf)
-        jump = np.linalg.norm(stress - self.stress - pred, axis=1) / scale
-        beyond = jump * scale > np.linalg.norm(pred, axis=1)
-        where = np.flatnonzero((jump > self.collapse_jump) & beyond)
-        return where, jump[where]
+        off = np.linalg.norm(stress - self.stress - pred, axis=1)
+        where = np.flatnonzero((p0 > 0) & (off > self.collapse_jump * p0) & (off > np.linalg.norm(pred, axis=1)))
+        return where, off[where] / p0[where]
 
     def _advance(self):
         """Run the current load step to its end (with cutbacks); commits every sub-step."""
