@@ -166,4 +166,6 @@ def run(args):
         if summary["collapse_steps"]:
             print(f"cells collapsed at Gauss point(s) {', '.join(map(str, summary['collapsed_points']))}: "
                   f"followed in {summary['collapse_steps']} sub-steps at the smallest step size")
+        if summary["capped_corrections"]:
+            print(f"{summary['capped_corrections']} Newton corrections scaled down to --max-strain-change")
     return summary
