@@ -126,6 +126,18 @@ def solver_key():
     return _KEY[0]
 
 
+def macro_key():
+    """Short hash of the FE² macro solver (yade_fe2/fe2/model.py), kept beside the GEM build in
+    an FE² run's ``builds.json``: its rules for stalled Newton iterations change the post-peak
+    path too."""
+    import hashlib
+
+    import yade_fe2.fe2.model as model
+
+    with open(model.__file__, "rb") as f:
+        return hashlib.sha1(f.read()).hexdigest()[:10]
+
+
 def build_work_folder(name, fresh=False):
     """``validation/work/<name>_<solver_key()>``, created (emptied first if ``fresh``): a study's
     cache of runs made by the current GEM build, so a rebuilt core starts afresh."""
@@ -336,7 +348,7 @@ def fe2_biaxial_run(out, factory, **kw):
             last = _curve_steps(out)
             if last > first:
                 builds = read_json(os.path.join(out, "builds.json"), [])
-                builds.append({"build": solver_key(), "steps": [max(first, 0), last],
+                builds.append({"build": solver_key(), "macro": macro_key(), "steps": [max(first, 0), last],
                                "date": time.strftime("%Y-%m-%d %H:%M %Z")})
                 write_json_atomic(builds, os.path.join(out, "builds.json"))
     return read_curve(os.path.join(out, "curve.csv")), failure
@@ -344,15 +356,16 @@ def fe2_biaxial_run(out, factory, **kw):
 
 def fe2_builds(out):
     """The GEM builds that made the steps of the FE² run in ``out``, as text: ``"9583308b65"``, or
-    ``"fe27786b95 (steps 0-14), 9583308b65 (14-20)"``; ``"not recorded"`` for a run made before
-    :func:`fe2_biaxial_run` kept ``builds.json``."""
+    ``"fe27786b95 (steps 0-14), 9583308b65 (14-20)"``, each with its macro solver (:func:`macro_key`)
+    where recorded: ``"d5cadb574f, macro solver 1f2e3d4c5b"``; ``"not recorded"`` for a run made
+    before :func:`fe2_biaxial_run` kept ``builds.json``."""
     builds = read_json(os.path.join(out, "builds.json"))
     if not builds:
         return "not recorded"
-    names = {b["build"] for b in builds}
-    if len(names) == 1:
-        return names.pop()
-    return ", ".join(f"{b['build']} ({b['steps'][0]}-{b['steps'][1]})" for b in builds)
+    label = [b["build"] + (f", macro solver {b['macro']}" if b.get("macro") else "") for b in builds]
+    if len(set(label)) == 1:
+        return label[0]
+    return ", ".join(f"{name} ({b['steps'][0]}-{b['steps'][1]})" for name, b in zip(label, builds))
 
 
 def fe2_followed_steps(out):
