@@ -9,7 +9,9 @@ report: per study its figures, its tables, and a table of each of the paper's nu
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
 bench_cell.py, bench_fe2.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
 specimen_dem_study.py: :data:`EXISTING`) are included
-by reference; ``--all`` reruns them first (hours).
+by reference; ``--all`` reruns them first (hours). ``--quick --all`` reruns every one of them in
+its own ``--quick`` mode instead (:data:`QUICK`), so that one command regenerates a quick report of
+everything.
 
 ``--quick`` (about 1–2 minutes with the packings cached): N = 50, 100, 200 × 2 seeds, 3 spring
 magnitudes and 3 ratios at 0.2 MPa; results in validation/results/*_quick/ and the report in
@@ -336,13 +338,35 @@ EXISTING = (
 )
 
 
-def section_existing(report, rerun):
+#: The same studies in their ``--quick`` modes (minutes in all): ``--quick --all`` reruns them.
+QUICK = (
+    ("gem_vs_dem.py --quick", ("gem_vs_dem_quick", "table.md")),
+    ("localization_study.py --quick", ("localization_quick", "table.md")),
+    ("bench_cell.py --quick", ("bench_cell_quick.md",)),
+    ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
+    ("peer_study.py --quick", ("peer_study_quick.md",)),
+    ("fe2_biaxial_study.py --quick", ("fe2_biaxial_quick_phi25", "table.md")),
+    ("mesh_study.py --quick", ("mesh_study_quick", "table.md")),
+    ("specimen_dem_study.py --quick", ("specimen_dem_quick", "table.md")),
+)
+
+
+def section_existing(report, rerun, quick=False, failed=None):
+    """Section 4: a line per study of :data:`EXISTING` (or :data:`QUICK`), rerun first if
+    ``rerun``; a study whose rerun fails is marked so and its command added to ``failed``."""
     out = ["## 4. GEM against YADE DEM, the benchmarks and the FE² studies (existing results, by reference)\n"]
-    for script, parts in EXISTING:
+    for script, parts in QUICK if quick else EXISTING:
         path = os.path.join(C.RESULTS, *parts)
         if rerun:
             C.log(f"rerunning {script} ...")
-            subprocess.run([sys.executable, os.path.join(C.HERE, script.split()[0]), *script.split()[1:]], check=False)
+            t = time.perf_counter()
+            rc = subprocess.run([sys.executable, os.path.join(C.HERE, script.split()[0]), *script.split()[1:]]).returncode
+            C.log(f"  {script}: exit code {rc}, {time.perf_counter() - t:.0f} s")
+            if rc != 0:
+                out.append(f"- `validation/{script}`: **the rerun failed (exit code {rc})**; the results below, if any, "
+                           "are older")
+                if failed is not None:
+                    failed.append(script)
         if os.path.exists(path):
             with open(path) as f:
                 text = f.read()
@@ -358,7 +382,8 @@ def section_existing(report, rerun):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--all", action="store_true", help="also rerun the studies of section 4 (EXISTING)")
+    ap.add_argument("--all", action="store_true",
+                    help="also rerun the studies of section 4 (EXISTING; with --quick their quick modes, QUICK)")
     ap.add_argument("--out", help="report file (default validation/REPORT.md, quick: results/REPORT_quick.md)")
     ap.add_argument("--results", help="results folder of the studies (default validation/results)")
     ap.add_argument("--structure-args", default="", help="extra arguments for structure_study.py")
@@ -374,6 +399,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     times = {}
     res = {}
+    failed = []
     for name, mod, extra in (("structure_study", structure_study, args.structure_args),
                              ("particle_count_study", particle_count_study, args.particle_args),
                              ("spring_study", spring_study, args.spring_args)):
@@ -398,12 +424,14 @@ def main(argv=None):
     parts += [section_structure(res["structure_study"], report),
               section_particles(res["particle_count_study"], report, args.quick),
               section_springs(res["spring_study"], report),
-              section_existing(report, args.all)]
+              section_existing(report, args.all, args.quick, failed)]
     os.makedirs(os.path.dirname(os.path.abspath(report)), exist_ok=True)
     with open(report + ".tmp", "w") as f:
         f.write("\n".join(parts))
     os.replace(report + ".tmp", report)
     C.log(f"report written: {report} ({time.perf_counter() - t0:.0f} s)")
+    if failed:
+        raise SystemExit(f"report.py: these studies failed (see their output above and the report): {', '.join(failed)}")
     return report
 
 
