@@ -409,6 +409,10 @@ def main(argv=None):
         res[name] = mod.main(q + ["--out", d] + extra.split())
         res[name]["_dir"] = d
         times[name] = time.perf_counter() - t
+    t = time.perf_counter()
+    existing = section_existing(report, args.all, args.quick, failed)
+    if args.all:
+        times["the section-4 reruns"] = time.perf_counter() - t
     m = C.machine()
     cmd = "/usr/bin/python3 validation/report.py " + " ".join(argv if argv is not None else sys.argv[1:])
     head = [f"# Validation report{' (quick)' if args.quick else ''}: the paper's cell-level studies (§4)\n",
@@ -424,7 +428,7 @@ def main(argv=None):
     parts += [section_structure(res["structure_study"], report),
               section_particles(res["particle_count_study"], report, args.quick),
               section_springs(res["spring_study"], report),
-              section_existing(report, args.all, args.quick, failed)]
+              existing]
     os.makedirs(os.path.dirname(os.path.abspath(report)), exist_ok=True)
     with open(report + ".tmp", "w") as f:
         f.write("\n".join(parts))
