@@ -317,15 +317,19 @@ def test_line_search_halves_corrections_that_fail_a_point_or_blow_up_the_residua
 
 def test_max_strain_change_scales_a_correction_that_would_leave_the_law(tmp_path):
     """The same overshoot of Arctan (a correction of 5.5e-3 in ε_xx, from x = 2 to -3.5, where a
-    point fails): with max_strain_change = 2e-3 the correction is scaled to x = 0 and the step
-    converges without a cutback, to the lateral equilibrium of the cut-back run; with the
-    default (1e-2) the correction is untouched and the step is cut back as before."""
+    point fails) in a step that cannot be cut back (max_cutbacks = 0: the only sub-step is the
+    smallest): the run stops with the default cap (1e-2, the correction untouched); with
+    max_strain_change = 2e-3 the correction is scaled to x = 0 and the step converges, to the
+    lateral equilibrium of a run that may cut back. The cap never acts above the smallest
+    sub-step: that run cuts back as before, with no correction scaled."""
     from yade_fe2.curves import read_curve
 
     kw = dict(axial_strain=0.01, steps=1, mesh="1x1", smooth=True, vtk=False, hdf5=False, plots=False,
               save_cells="none")
-    plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, **kw)
-    capped = run_biaxial(str(tmp_path / "capped"), factory=Arctan, max_strain_change=2e-3, **kw)
+    with pytest.raises(ConvergenceError, match="after 0 cutbacks"):
+        run_biaxial(str(tmp_path / "stop"), factory=Arctan, max_cutbacks=0, **kw)
+    plain = run_biaxial(str(tmp_path / "plain"), factory=Arctan, max_strain_change=2e-3, **kw)
+    capped = run_biaxial(str(tmp_path / "capped"), factory=Arctan, max_strain_change=2e-3, max_cutbacks=0, **kw)
     assert plain["cutbacks"] >= 1 and plain["capped_corrections"] == 0
     assert capped["cutbacks"] == 0 and capped["capped_corrections"] >= 1
     a, b = read_curve(str(tmp_path / "capped" / "curve.csv")), read_curve(str(tmp_path / "plain" / "curve.csv"))

@@ -55,8 +55,8 @@ def add_parser(sub):
                    help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
                         "force more than tenfold (default 0: none; 4 is a usual choice)")
     g.add_argument("--max-strain-change", type=float, default=None,
-                   help="largest change of a Gauss point's strain by one Newton correction; larger ones are "
-                        "scaled down (default: the solver's, yade_fe2.fe2.model.MAX_STRAIN_CHANGE; 0: no limit)")
+                   help="largest change of a Gauss point's strain by one Newton correction at the smallest sub-step; "
+                        "larger ones are scaled down (default: the solver's, yade_fe2.fe2.model.MAX_STRAIN_CHANGE; 0: no limit)")
     g.add_argument("--last-follow-iter", type=int, default=None,
                    help="iterations allowed while the cells follow at the smallest sub-step (default 3 x --max-iter)")
     g.add_argument("--collapse-jump", type=float, default=None,

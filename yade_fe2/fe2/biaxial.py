@@ -372,8 +372,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         Iterations allowed while the cells follow at the smallest sub-step (default None:
         3 × ``max_iter``).
     max_strain_change : float or None
-        Largest change of a Gauss point's strain by one Newton correction; larger ones are
-        scaled down to it (default 1e-2; None: no limit), counted as ``capped_corrections``.
+        Largest change of a Gauss point's strain by one Newton correction at the smallest
+        sub-step; larger ones are scaled down to it (default 1e-2; None: no limit), counted as ``capped_corrections``.
 
     Returns
     -------

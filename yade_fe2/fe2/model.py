@@ -371,15 +371,19 @@ class Solver:
     2.5 % to 4 % both complete, the search with 1405 iterations and 137 halvings against 1012
     iterations without it, and the two paths differ by up to 15 % in q at a step (3 % at 4 %).
 
-    A Newton correction that would change some Gauss point's strain by more than
-    ``max_strain_change`` (any component; default 1e-2, four times a whole step of the
-    mesh-study runs) is scaled down to that: where the macro stiffness is nearly singular (cells
-    softening and coming apart in a band), a full correction can throw a cell far outside small
-    strain. On the identical-cell 8 × 16 mesh-study run, a correction while the cells followed
+    At the smallest sub-step, where a step can no longer be cut back, a Newton correction that
+    would change some Gauss point's strain by more than ``max_strain_change`` (any component;
+    default 1e-2, four times a whole step of the mesh-study runs) is scaled down to that: where
+    the macro stiffness is nearly singular (cells softening and coming apart in a band), a full
+    correction can throw a cell far outside small strain. (At larger sub-steps such a correction
+    makes its cells fail or Newton stall, and the step is cut back. Applied there too, the cap
+    changed the post-peak path of the 4 × 8 / 200-grain run at 0.2 MPa: 3 corrections scaled,
+    716 Newton iterations against 497, q within 3.4 %.) On the identical-cell 8 × 16 mesh-study run, a correction while the cells followed
     the iterates asked point 469 for a strain increment of (0.58, −0.31, −1.31); its cell
     then failed every trial ("grains moved beyond the candidate margin") and the run stopped at
     λ = 0.990. Scaled corrections are counted in :attr:`capped_corrections` and logged.
-    Corrections below the limit are untouched, so a run that never reaches it runs as before.
+    Corrections below the limit are untouched, so a run that never reaches it at the smallest
+    sub-step runs as before.
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
@@ -420,8 +424,8 @@ class Solver:
     last_follow_tol : float, optional
         The same limit at the smallest sub-step (default 3e-2; None: ``follow_tol`` there too).
     max_strain_change : float, optional
-        Largest strain change of a Gauss point by one Newton correction (see above; default
-        1e-2); None: no limit.
+        Largest strain change of a Gauss point by one Newton correction at the smallest sub-step
+        (see above; default 1e-2); None: no limit.
     last_follow_iter : int, optional
         Largest number of iterations while the points follow at the smallest sub-step (see above;
         default None: 3 × ``max_iter``). Must be >= ``max_iter``.
@@ -634,7 +638,7 @@ class Solver:
             """The next iterate from ``u`` and its state, by the backtracking line search."""
             nonlocal iterations
             du = self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
-            if self.max_strain_change is not None:
+            if self.max_strain_change is not None and self.level >= self.max_cutbacks:
                 largest = float(np.abs(m.strain(du)).max())
                 if largest > self.max_strain_change:
                     self.capped_corrections += 1
