@@ -1,4 +1,5 @@
 """FE² macro layer: agreement with plain scikit-fem, patch test, Newton rate, cutback, bad input."""
+import contextlib
 import math
 import os
 
@@ -167,6 +168,20 @@ class Lock(Jump):
         super().commit()
         self.locked = self._locked
 
+    @classmethod
+    @contextlib.contextmanager
+    def armed(cls, tmp_path, **kw):
+        """The lock's threshold 2e-7 below ε_xx at the end of step 1 of the run ``kw`` without
+        it (run in ``tmp_path/smooth``), and back at infinity afterwards."""
+        from yade_fe2.curves import read_curve
+
+        run_biaxial(str(tmp_path / "smooth"), factory=cls, **kw)
+        cls.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
+        try:
+            yield
+        finally:
+            cls.threshold = math.inf
+
 
 def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
     """The jump of Lock just below the lateral strain of step 1's equilibrium without it, and
@@ -178,15 +193,11 @@ def test_points_that_follow_the_iterates_keep_a_cascade_and_converge(tmp_path):
 
     kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
               plots=False, save_cells="none")
-    run_biaxial(str(tmp_path / "smooth"), factory=Lock, **kw)
-    Lock.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
-    try:
+    with Lock.armed(tmp_path, **kw):
         with pytest.raises(ConvergenceError, match="Newton stagnates|Newton is diverging"):
             run_biaxial(str(tmp_path / "restart"), factory=Lock, follow_tol=None, **kw)
         out = run_biaxial(str(tmp_path / "follow"), factory=Lock, **kw)
         run_biaxial(str(tmp_path / "workers"), factory=Lock, mode="processes", workers=2, **kw)
-    finally:
-        Lock.threshold = math.inf
     assert out["followed_steps"] >= 1 and out["cutbacks"] == 0
     c = read_curve(str(tmp_path / "follow" / "curve.csv"))
     assert np.all(c["residual"][1:] <= 1e-6)
@@ -210,14 +221,10 @@ def test_points_follow_from_a_higher_floor_at_the_smallest_sub_step(tmp_path):
 
     kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=1, vtk=False, hdf5=False,
               plots=False, save_cells="none")
-    run_biaxial(str(tmp_path / "smooth"), factory=BigLock, **kw)
-    BigLock.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
-    try:
+    with BigLock.armed(tmp_path, **kw):
         with pytest.raises(ConvergenceError, match="after 1 cutbacks.*Newton stagnates"):
             run_biaxial(str(tmp_path / "stop"), factory=BigLock, last_follow_tol=None, **kw)
         out = run_biaxial(str(tmp_path / "last"), factory=BigLock, **kw)
-    finally:
-        BigLock.threshold = math.inf
     assert out["last_followed_steps"] == out["followed_steps"] >= 1 and out["cutbacks"] >= 1
     c = read_curve(str(tmp_path / "last" / "curve.csv"))
     assert np.all(c["residual"][1:] <= 1e-6)
@@ -240,16 +247,12 @@ def test_points_follow_a_collapsed_cell_at_the_smallest_sub_step(tmp_path):
 
     kw = dict(axial_strain=0.01, steps=2, mesh="1x2", smooth=True, max_cutbacks=4, vtk=False, hdf5=False,
               plots=False, save_cells="none")
-    run_biaxial(str(tmp_path / "smooth"), factory=Collapse, **kw)
-    Collapse.threshold = read_curve(str(tmp_path / "smooth" / "curve.csv"))["exx"][1] - 2e-7
-    try:
+    with Collapse.armed(tmp_path, **kw):
         with pytest.raises(ConvergenceError, match="after 4 cutbacks.*Newton stagnates"):
             run_biaxial(str(tmp_path / "stop"), factory=Collapse, collapse_jump=None, **kw)
         with pytest.raises(ConvergenceError, match="after 4 cutbacks.*Newton stagnates"):
             run_biaxial(str(tmp_path / "high"), factory=Collapse, collapse_jump=0.25, **kw)  # jump 0.18 < 0.25
         out = run_biaxial(str(tmp_path / "collapse"), factory=Collapse, **kw)
-    finally:
-        Collapse.threshold = math.inf
     assert out["collapse_steps"] == 1 and out["collapsed_points"] == list(range(8))
     assert out["last_followed_steps"] == out["followed_steps"] == 1 and out["cutbacks"] == 4
     c = read_curve(str(tmp_path / "collapse" / "curve.csv"))
