@@ -622,7 +622,8 @@ class Solver:
         base = self.u            # the displacement at which the points are committed
         following = None         # index in `residuals` where the points began to follow
         follow_tol, last = self.follow_tol, False
-        if follow_tol is not None and self.level >= self.max_cutbacks and (self.last_follow_tol or 0) > follow_tol:
+        smallest = self.level >= self.max_cutbacks  # the smallest sub-step: no cut-back left
+        if follow_tol is not None and smallest and (self.last_follow_tol or 0) > follow_tol:
             follow_tol, last = self.last_follow_tol, True
         keep_limit = max(follow_tol or 0.0, self.accept_tol or 0.0)  # where the best iterate may be used
 
@@ -638,7 +639,7 @@ class Solver:
             """The next iterate from ``u`` and its state, by the backtracking line search."""
             nonlocal iterations
             du = self._linear_solve(m.stiffness(tangent), fext - fint, np.zeros(m.n_dofs))
-            if self.max_strain_change is not None and self.level >= self.max_cutbacks:
+            if self.max_strain_change is not None and smallest:
                 largest = float(np.abs(m.strain(du)).max())
                 if largest > self.max_strain_change:
                     self.capped_corrections += 1
@@ -708,7 +709,7 @@ class Solver:
             listed = ", ".join(f"{r:.2e}" for r in residuals)
             stall = None
             if following is not None:
-                budget = self.last_follow_iter if self.level >= self.max_cutbacks else self.max_iter
+                budget = self.last_follow_iter if smallest else self.max_iter
                 if len(residuals) - following > budget:
                     stall = (f"Newton did not converge in {budget} iterations with the points "
                              f"following the iterates (residuals {listed})")
@@ -732,7 +733,7 @@ class Solver:
                     return u, stress, tangent, fint, fext, iterations, residuals
             collapsed = ()
             if (following is None and follow_tol is not None and res > follow_tol and self.collapse_jump is not None
-                    and self.level >= self.max_cutbacks):
+                    and smallest):
                 collapsed, jumps = self._collapses(m.strain(u - base), stress)
             if following is None and follow_tol is not None and (res <= follow_tol or len(collapsed)):
                 if len(collapsed):
