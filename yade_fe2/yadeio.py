@@ -274,14 +274,31 @@ def scene_from_cell(cell, *, density=DENSITY, damping=0.2, dt=None):
     }
 
 
-def _rotation_angle(q):
-    """Counter-clockwise rotation [rad] about z of a quaternion (x, y, z, w), in (-π, π]."""
-    x, y, z, w = (float(v) for v in q)
-    return 2.0 * math.atan2(z, w) if w >= 0 else 2.0 * math.atan2(-z, -w)
+def _components(v, n):
+    """The first ``n`` components of a minieigen vector or quaternion, read by index (iterating
+    one costs about ten times as much)."""
+    return tuple(v[k] for k in range(n))
+
+
+def _rotation_angles(quaternions):
+    """Counter-clockwise rotations [rad] about z of quaternions, rows (x, y, z, w), in (-π, π]."""
+    q = np.asarray(quaternions, float).reshape(-1, 4)
+    z, w = q[:, 2], q[:, 3]
+    sign = np.where(w >= 0, 1.0, -1.0)
+    return 2.0 * np.arctan2(sign * z, sign * w)
+
+
+def _interaction_record(x, index):
+    """Grain indices, cell shift, normal and shear force (xy) and bonded flag of a YADE
+    interaction, as one tuple (for a vectorized reading of all of them)."""
+    cd, ph = x.cellDist, x.phys
+    nf, sf = ph.normalForce, ph.shearForce
+    return (index[x.id1], index[x.id2], cd[0], cd[1], nf[0], nf[1], sf[0], sf[1],
+            not getattr(ph, "cohesionBroken", True))
 
 
 def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
 
 
 def cell_from_scene(*, material=None, provenance=None):
@@ -328,10 +345,10 @@ def cell_from_scene(*, material=None, provenance=None):
             meta = json.loads(O.tags[TAG])
         except ValueError as exc:
             raise CellFormatError(f"O.tags[{TAG!r}] is not valid JSON: {exc}") from exc
-    rotations = np.array([_rotation_angle(b.state.ori) for b in bodies])
+    rotations = _rotation_angles([_components(b.state.ori, 4) for b in bodies])
     if meta is not None and len(meta.get("rotations", [])) == len(bodies):
         ref = np.array(meta["rotations"], float)
-        rotations = ref + np.array([_wrap(a - r) for a, r in zip(rotations, ref)])
+        rotations = ref + _wrap(rotations - ref)
     inters = [i for i in O.interactions if i.isReal]
     if material is None:
         if meta is not None:
@@ -344,24 +361,18 @@ def cell_from_scene(*, material=None, provenance=None):
                                 cohesion=float(getattr(p, "normalAdhesion", 0.0)))
         else:
             material = Material()
-    m = len(inters)
-    ci, cj = np.zeros(m, np.int64), np.zeros(m, np.int64)
-    shift = np.zeros((m, 2), np.int64)
-    fn, ft = np.zeros(m), np.zeros(m)
-    bonded = np.zeros(m, bool)
+    # One pass over YADE's interactions for the raw values, the geometry vectorized.
+    raw = np.array([_interaction_record(x, index) for x in inters], float).reshape(-1, 9)
+    m = len(raw)
+    ci, cj = raw[:, 0].astype(np.int64), raw[:, 1].astype(np.int64)
+    shift = raw[:, 2:4].astype(np.int64)
+    f = -(raw[:, 4:6] + raw[:, 6:8])
+    bonded = raw[:, 8] != 0.0
     xy = pos[:, :2]
-    for k, inter in enumerate(inters):
-        i, j = index[inter.id1], index[inter.id2]
-        cd = inter.cellDist
-        s = np.array([int(cd[0]), int(cd[1])])
-        l = xy[j] + hsize @ s - xy[i]
-        n = l / np.linalg.norm(l)
-        t = np.array([-n[1], n[0]])
-        nf, sf = inter.phys.normalForce, inter.phys.shearForce
-        f = -np.array([nf[0] + sf[0], nf[1] + sf[1]])
-        ci[k], cj[k], shift[k] = i, j, s
-        fn[k], ft[k] = f @ n, f @ t
-        bonded[k] = hasattr(inter.phys, "cohesionBroken") and not inter.phys.cohesionBroken
+    l = xy[cj] + shift @ hsize.T - xy[ci]
+    n = l / np.linalg.norm(l, axis=1)[:, None]
+    fn = np.einsum("ij,ij->i", f, n)
+    ft = f[:, 1] * n[:, 0] - f[:, 0] * n[:, 1]
     strain = np.zeros(3)
     prov = {}
     if meta is not None:
