@@ -167,3 +167,15 @@ def test_critical_timestep_is_stable(packed30):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__]))
+
+
+def test_plain_python_removes_yades_temporary_folder_at_exit():
+    """YADE's Omega makes /tmp/yade-XXXXXX in every process; only its launcher removed it, so
+    each plain-Python run (tests, workers, studies) left one behind."""
+    code = ("import os, yade_fe2.yadeenv as e; y = e.import_yade(); "
+            "d = os.path.dirname(y.Omega().tmpFilename()); print(d, os.path.isdir(d))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    folder, existed = out.stdout.split()[-2:]
+    assert folder.startswith("/tmp/yade-") and existed == "True"
+    assert not os.path.exists(folder)

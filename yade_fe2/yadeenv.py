@@ -3,9 +3,15 @@
 ``/usr/bin/yade`` puts ``/usr/lib/x86_64-linux-gnu/yade-double/py`` (or a similar folder) on
 ``sys.path`` before importing ``yade``; :func:`import_yade` does the same for plain
 ``/usr/bin/python3``, and is a no-op inside a running ``yade`` session.
+
+YADE's ``Omega`` makes a temporary folder per process (``/tmp/yade-XXXXXX``) that only the
+``yade`` launcher removes (``O.exitNoBacktrace()``); a plain Python process that imports YADE
+through :func:`import_yade` removes it at exit instead.
 """
+import atexit
 import glob
 import os
+import shutil
 import sys
 
 from .errors import YadeNotFoundError
@@ -50,4 +56,18 @@ def import_yade():
             f"YADE was found in {dirs[0]} but could not be imported: {exc}. It must run on "
             "Debian's /usr/bin/python3 (the interpreter YADE is built for)."
         ) from exc
+    _remove_temporary_folder_at_exit(sys.modules["yade"].Omega().tmpFilename())
     return sys.modules["yade"]
+
+
+def _remove_temporary_folder_at_exit(tmp_filename):
+    """Removes the folder of YADE's temporary files (``O.tmpFilename()``'s) when this process
+    exits; not in processes forked from it, which share that folder."""
+    folder = os.path.dirname(tmp_filename)
+    owner = os.getpid()
+
+    def remove():
+        if os.getpid() == owner and os.path.isdir(folder):
+            shutil.rmtree(folder)
+
+    atexit.register(remove)
