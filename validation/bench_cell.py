@@ -272,12 +272,16 @@ def main(argv=None):
     for I in sorted(runs, reverse=True):
         s = runs[I]["summary"]
         dem_rows.append([f"{I:.3g}", f"{s['strain_rate']:.3g}", s["dem_steps"], f"{s['wall_time']:.1f}",
+                         f"{s['record_time']:.1f}",
                          f"{s['young'] / 1e6:.4g}", f"{s['poisson']:.4f}", f"{s['peak_stress_ratio']:.4f}",
                          f"{100 * s['peak_axial_strain']:.2f}", f"{s['max_lateral_error']:.1e}",
                          f"{gs['wall_time'] / s['wall_time']:.1f}"])
     lines += ["## YADE DEM, same cell, same strain", "",
-              C.md_table(["I", "rate [1/s]", "DEM steps", "wall [s]", "E [MPa]", "ν", "peak R", "at [%]",
+              C.md_table(["I", "rate [1/s]", "DEM steps", "wall [s]", "of which rows [s]", "E [MPa]", "ν",
+                          "peak R", "at [%]",
                           "max |σxx+σ3|/σ3", "GEM wall / DEM wall"], dem_rows), "",
+              "'of which rows': reading the YADE scene for the curve's rows (contacts, stress, fabric; "
+              "yade_fe2.yadeio.cell_from_scene), part of the wall time as GEM's rows are of its.", "",
               "Halving the rate: max relative change of σ1/σ3 up to the first peak of the slower run", "",
               C.md_table(["I", "I/2", "first peak (slower) at [%]", "R there", "max change"],
                          [[f"{h['fast']:.3g}", f"{h['slow']:.3g}", f"{100 * h['first_peak_strain']:.2f}",

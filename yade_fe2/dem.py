@@ -163,7 +163,8 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
     -------
     dict
         ``curve`` (dict of arrays keyed by :data:`yade_fe2.curves.NAMES`), ``summary`` (the figures
-        of :func:`yade_fe2.curves.biaxial_summary` plus ``wall_time``, ``dem_steps``, ``dt``,
+        of :func:`yade_fe2.curves.biaxial_summary` plus ``wall_time``, ``record_time`` (the part of
+        it spent reading the scene for the rows: contacts, stress, fabric), ``dem_steps``, ``dt``,
         ``strain_rate``, ``inertial_number``, ``lateral_stress``, ``max_lateral_error`` (max
         ``|σxx + σ3|/σ3`` over the rows), ``max_shear_error`` (max ``|σxy|/σ3``), ``n_grains``)
         and ``path`` (the CSV or None).
@@ -207,6 +208,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
     e_prev = None
     steps = 0
     last_row_step = 0
+    record_time = 0.0  # in the rows' snapshots of the scene
     k = 0
 
     def deformation():
@@ -218,6 +220,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
             F = deformation()
             eyy = F[1, 1] - 1.0
             if -eyy >= targets[k] - 1e-12:
+                t_row = time.perf_counter()
                 snap = yadeio.cell_from_scene(material=cell.material)
                 stress = structure.love_stress(snap)
                 strain = np.array([F[0, 0] - 1.0, eyy, F[0, 1] + F[1, 0]])
@@ -239,6 +242,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
                 if progress:
                     progress(row)
                 a = np.maximum(affine_stiffness(snap)[[0, 2]] / s3, 1e-3)
+                record_time += time.perf_counter() - t_row
                 k += 1
                 if k == len(targets):
                     break
@@ -265,6 +269,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
     summary = curves.biaxial_summary(curve, fit_strain=fit_strain)
     summary.update({
         "wall_time": time.perf_counter() - t0,
+        "record_time": record_time,
         "dem_steps": int(steps),
         "consolidation_steps": int(cons_steps),
         "dt": float(dt),
