@@ -215,9 +215,10 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   mesh_study.py had crashed there in YADE's collider; it was resumed with the fix, stopped at
   λ = 0.990 of its last step (a Newton correction asked a cell for a strain increment of
   order 1), and completes the 4 % with the macro solver's cap on a correction's strain change
-  (q = 0.363 MPa at 4 %). On
-  af8e5f735d (the same numerics): the 4 × 8 fe2_biaxial_study.py with 200-grain cells at
-  φ = 25° and 15°, and the 2 × 4 ones (100- and 50-grain cells). On older builds, as their
+  (q = 0.363 MPa at 4 %). On d5cadb574f with the current macro solver (2026-12-20 22:05–23:12):
+  the 4 × 8 fe2_biaxial_study.py with 200-grain cells at φ = 25° and 15°, whose 0.2 and 0.3 MPa
+  runs repeat af8e5f735d's to the digit. On af8e5f735d (the same numerics): the 2 × 4 ones
+  (100- and 50-grain cells). On older builds, as their
   headers say: the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison.
   The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
   0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs stopped at 3.1 % and 2.6 %, where
@@ -235,18 +236,23 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
     before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049). Rerun on
     af8e5f735d (the block LU): every run completes, peaks 0.3386/0.6141/0.7842 MPa, φ' = 31.8°,
-    c' = −0.025 MPa, 1088 Newton iterations, 50 min; at 0.4 MPa q drops to 0.299 MPa at 4 % and
-    recovers to 0.425 at 5 %: checked, the deformation gathers into one element, whose cell
-    dilated by 5.1 % comes apart (no load-bearing contact, zero stress and tangent; the cells
-    beside it fall to p = 0.08–0.2 MPa), the step converging at 2e-11 on the other points, and
-    two steps later that cell is back in contact; one cell at 0.2 MPa comes apart at 5 % (the
-    tables' "cells come apart" column). On 290a77c1e1 the peaks are
+    c' = −0.025 MPa, 1088 Newton iterations, 50 min; at 0.4 MPa q dropped to 0.299 MPa at 4 % and
+    recovered to 0.425 at 5 %: checked, the deformation gathered into one element, whose cell
+    dilated by 5.1 % came apart (no load-bearing contact, zero stress and tangent; the cells
+    beside it fell to p = 0.08–0.2 MPa), the step converging at 2e-11 on the other points, and
+    two steps later that cell was back in contact. Rerun on d5cadb574f with the current macro
+    solver (47 min): the same peaks and fit, 0.2 and 0.3 MPa identical; at 0.4 MPa the cap on a
+    Newton correction's strain change scaled 3 corrections at the smallest sub-step, and q now
+    softens monotonically to 0.432 MPa at 5 % (660 Newton iterations against 315), no cell
+    coming apart; one cell at 0.2 MPa comes apart at 5 % on both builds (the tables' "cells come
+    apart" column). On 290a77c1e1 the peaks are
     those of earlier builds to 0.3 %. Past the peak a Gauss point's cell has a slip cascade in
     one iterate and not in the next; the cells then follow the iterates (committed after each)
     from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
     0.2, 0.3 and 0.4 MPa). 1873 Newton iterations and 67 min in all, against 2606 and 92 min on
     9583308b65 (the 0.2 MPa run stopped at 3.5 % when the smallest sub-step's limit was 1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°;
-    rerun on build af8e5f735d: the same φ', peaks within 0.1 %). On the coarse
+    rerun on build af8e5f735d, and on d5cadb574f with the current macro solver: the same φ',
+    peaks within 0.1 %; one correction capped at 0.4 MPa). On the coarse
     2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.3°, build
     af8e5f735d; 32.5° on 9583308b65).
   - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
