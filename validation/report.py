@@ -313,7 +313,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     reduced problem (peer 24.91 s, ours 1.73 s), 11.2× / 0.92× against that run's peer.
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.2× as long as the DEM curve
     of the same pre-peak accuracy with the block LU (6.0 s against 5.0 s on build af8e5f735d, a
-    busier hour; 8.7 s against 6.6 s, 1.3×, on d5cadb574f, the same counts, in a slower hour); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
+    busier hour; 8.7 s against 6.6 s, 1.3×, on d5cadb574f, the same counts, in a slower hour;
+    5.6 s against 3.5 s, 1.6×, on d5cadb574f once the DEM rows were read 3.5× faster: half of the
+    DEM times before were our reading of its scene); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
     4.0 s, 1.7×, on a7ac3a632d; the same iterations and curve on both; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
     2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
     faster overall).
