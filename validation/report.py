@@ -217,8 +217,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   order 1), and completes the 4 % with the macro solver's cap on a correction's strain change
   (q = 0.363 MPa at 4 %). On d5cadb574f with the current macro solver (2026-12-20 22:05–23:12):
   the 4 × 8 fe2_biaxial_study.py with 200-grain cells at φ = 25° and 15°, whose 0.2 and 0.3 MPa
-  runs repeat af8e5f735d's to the digit. On af8e5f735d (the same numerics): the 2 × 4 ones
-  (100- and 50-grain cells). On older builds, as their
+  runs repeat af8e5f735d's to the digit, and the 2 × 4 ones (100- and 50-grain cells), identical
+  to af8e5f735d's. On older builds, as their
   headers say: the `--accept-tol` and `--follow-tol 1e-2` studies and the specimen comparison.
   The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
   0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs stopped at 3.1 % and 2.6 %, where
@@ -254,7 +254,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     rerun on build af8e5f735d, and on d5cadb574f with the current macro solver: the same φ',
     peaks within 0.1 %; one correction capped at 0.4 MPa). On the coarse
     2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.3°, build
-    af8e5f735d; 32.5° on 9583308b65).
+    af8e5f735d, and d5cadb574f with the current macro solver, identical; 32.5° on 9583308b65).
   - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
     cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
     at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
