@@ -165,10 +165,6 @@ def test_critical_timestep_is_stable(packed30):
     assert math.isfinite(s[2])
 
 
-if __name__ == "__main__":
-    sys.exit(pytest.main([__file__]))
-
-
 def test_plain_python_removes_yades_temporary_folder_at_exit():
     """YADE's Omega makes /tmp/yade-XXXXXX in every process; only its launcher removed it, so
     each plain-Python run (tests, workers, studies) left one behind."""
@@ -179,3 +175,7 @@ def test_plain_python_removes_yades_temporary_folder_at_exit():
     folder, existed = out.stdout.split()[-2:]
     assert folder.startswith("/tmp/yade-") and existed == "True"
     assert not os.path.exists(folder)
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__]))
