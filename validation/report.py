@@ -219,8 +219,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   the 4 × 8 fe2_biaxial_study.py with 200-grain cells at φ = 25° and 15°, whose 0.2 and 0.3 MPa
   runs repeat af8e5f735d's to the digit, its `--follow-tol 1e-2` variant (every run now
   completes the 5 %, the same peaks), and the 2 × 4 ones (100- and 50-grain cells), identical
-  to af8e5f735d's. On older builds, as their
-  headers say: the `--accept-tol` studies and the specimen comparison.
+  to af8e5f735d's, and the `--accept-tol 1e-4` variant (identical to the default run: no
+  iterate accepted). On older builds, as their headers say: the `--accept-tol 1e-3` study and
+  the specimen comparison.
   The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
   0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs stopped at 3.1 % and 2.6 %, where
   a7ac3a632d and bfd53aceac completed all four meshes. Checked: these are other post-peak
