@@ -274,16 +274,11 @@ def scene_from_cell(cell, *, density=DENSITY, damping=0.2, dt=None):
     }
 
 
-def _components(v, n):
-    """The first ``n`` components of a minieigen vector or quaternion, read by index (iterating
-    one costs about ten times as much)."""
-    return tuple(v[k] for k in range(n))
-
-
-def _rotation_angles(quaternions):
-    """Counter-clockwise rotations [rad] about z of quaternions, rows (x, y, z, w), in (-π, π]."""
-    q = np.asarray(quaternions, float).reshape(-1, 4)
-    z, w = q[:, 2], q[:, 3]
+def _rotation_angles(zw):
+    """Counter-clockwise rotations [rad] about z of quaternions given by their (z, w)
+    components (rows), in (-π, π]."""
+    q = np.asarray(zw, float).reshape(-1, 2)
+    z, w = q[:, 0], q[:, 1]
     sign = np.where(w >= 0, 1.0, -1.0)
     return 2.0 * np.arctan2(sign * z, sign * w)
 
@@ -345,7 +340,8 @@ def cell_from_scene(*, material=None, provenance=None):
             meta = json.loads(O.tags[TAG])
         except ValueError as exc:
             raise CellFormatError(f"O.tags[{TAG!r}] is not valid JSON: {exc}") from exc
-    rotations = _rotation_angles([_components(b.state.ori, 4) for b in bodies])
+    # (minieigen quaternions are read by index: iterating one costs about ten times as much)
+    rotations = _rotation_angles([(q[2], q[3]) for q in (b.state.ori for b in bodies)])
     if meta is not None and len(meta.get("rotations", [])) == len(bodies):
         ref = np.array(meta["rotations"], float)
         rotations = ref + _wrap(rotations - ref)
