@@ -176,13 +176,24 @@ def section_springs(res, report):
 
 FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
 
-- **Solver.** The cell-level studies ran on GEM build d5cadb574f (2026-12-20: the cells'
+- **The run.** `report.py --all` at commit 3db82f0 (GEM build d5cadb574f, macro solver
+  2cf76f4a4a), in a clone of main, on 2026-12-21 02:23–02:56 UTC, with no other job on the
+  machine: every study exited 0. It reran the benchmarks anew (bench_cell.py, bench_fe2.py and
+  its `--quick` mode, peer_study.py, the audit) and found every other study's runs finished in
+  its caches, made by that study's own full-mode run on the same build (2026-12-20 16:49 to
+  2026-12-21 02:12; each study's header gives its date and wall time), so it only
+  post-processed them: 1970 s in all, of which the benchmarks 1059 s, the DEM specimen 405 s
+  (it consolidated its specimen again, that cache missing, to the same interior void ratio
+  and coordination, and resumed its finished test) and
+  the audit 192 s. Those runs took about 6 h of wall time together, so from nothing
+  `report.py --all` takes about 6 h here. This file was then regenerated from
+  its results by `report.py` with this summary, hence the short times above.
+- **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
-  af8e5f735d), the tree as it was (`--solver worktree`), with every packing made anew by YADE.
-  No test failed or reached the 120 s cap. The full run took 1990 s on a machine shared with
+  af8e5f735d), with every packing made anew by YADE.
+  No test failed or reached the 120 s cap. That run took 1990 s on a machine shared with
   other studies: structure 1213 s (packing all 30 cells), particle count 487 s for its 30
-  tests (316 s on fe27786b95, also shared), springs 290 s; this file was then regenerated
-  from its cached results, hence the short times above. Against
+  tests (316 s on fe27786b95, also shared), springs 290 s. Against
   the report of fe27786b95 the figures moved by at most 0.1 points (0.5 for ν from the initial
   tangent at N = 100, 7.9 → 8.4 % CoV), the structure not at all: the packings came out the
   same.
@@ -208,119 +219,96 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** These studies ran on GEM build d5cadb574f (2026-12-20,
-  the numerics of af8e5f735d; the collider fix of that evening changes nothing the cell-level
-  studies meet): localization_study.py, gem_vs_dem.py, bench_cell.py, bench_fe2.py and its
-  `--quick` mode, peer_study.py, and mesh_study.py with identical cells. The 8 × 16 run of
-  mesh_study.py had crashed there in YADE's collider; it was resumed with the fix, stopped at
-  λ = 0.990 of its last step (a Newton correction asked a cell for a strain increment of
-  order 1), and completes the 4 % with the macro solver's cap on a correction's strain change
-  (q = 0.363 MPa at 4 %). On d5cadb574f with the current macro solver (2026-12-20 22:05–23:12):
-  the 4 × 8 fe2_biaxial_study.py with 200-grain cells at φ = 25° and 15°, whose 0.2 and 0.3 MPa
-  runs repeat af8e5f735d's to the digit, its `--follow-tol 1e-2` variant (every run now
-  completes the 5 %, the same peaks), and the 2 × 4 ones (100- and 50-grain cells), identical
-  to af8e5f735d's, and the `--accept-tol 1e-4` variant (identical to the default run: no
-  iterate accepted). On older builds, as their headers say: the `--accept-tol 1e-3` study and
-  the specimen comparison.
-  The heterogeneous mesh study was rerun on d5cadb574f too: the same peaks (0.693, 0.439,
-  0.413, 0.377 MPa), but its 4 × 8 and 8 × 16 runs stopped at 3.1 % and 2.6 %, where
-  a7ac3a632d and bfd53aceac completed all four meshes. Checked: these are other post-peak
-  paths from the cells' round-off (the earlier builds, resumed from the new checkpoints, stop
-  the same way). At 4 × 8 one cell collapses, losing 0.25 of its 0.59 MPa under a 1.5e-4
-  strain increment (not under 1.5e-5). At 8 × 16 cells keep collapsing and rearranging while
-  they follow the Newton iterates. With two new rules of the macro solver at the smallest
-  sub-step (it follows a collapsed cell whatever the residual, and following may take 60
-  iterations), both complete the 4 % when resumed (4 × 8: 0.4126 MPa peak as before; 8 × 16:
-  q = 0.296 MPa at 4 %, 8 cells come apart there). The machine's
-  speed varied by up to 1.8× between hours (the peer's reduced step took 14.0 s at 14:27 and
-  24.9 s at 17:47), so the speed ratios below move with the hour; the iteration counts do not.
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells), rerun on build 290a77c1e1 (the
-    Newton move cap at 4 radii, best iterates restored): every run completes the 5 % and peaks
-    before the end, φ' = 31.7° (paper 32.3°) and c' = −0.024 MPa (paper 0.049). Rerun on
-    af8e5f735d (the block LU): every run completes, peaks 0.3386/0.6141/0.7842 MPa, φ' = 31.8°,
-    c' = −0.025 MPa, 1088 Newton iterations, 50 min; at 0.4 MPa q dropped to 0.299 MPa at 4 % and
-    recovered to 0.425 at 5 %: checked, the deformation gathered into one element, whose cell
-    dilated by 5.1 % came apart (no load-bearing contact, zero stress and tangent; the cells
-    beside it fell to p = 0.08–0.2 MPa), the step converging at 2e-11 on the other points, and
-    two steps later that cell was back in contact. Rerun on d5cadb574f with the current macro
-    solver (47 min): the same peaks and fit, 0.2 and 0.3 MPa identical; at 0.4 MPa the cap on a
-    Newton correction's strain change scaled 3 corrections at the smallest sub-step, and q now
-    softens monotonically to 0.432 MPa at 5 % (660 Newton iterations against 315), no cell
-    coming apart; one cell at 0.2 MPa comes apart at 5 % on both builds (the tables' "cells come
-    apart" column). On 290a77c1e1 the peaks are
-    those of earlier builds to 0.3 %. Past the peak a Gauss point's cell has a slip cascade in
-    one iterate and not in the next; the cells then follow the iterates (committed after each)
-    from residuals up to 1e-3, or 3e-2 at the smallest sub-step (41, 7 and 24 such sub-steps at
-    0.2, 0.3 and 0.4 MPa). 1873 Newton iterations and 67 min in all, against 2606 and 92 min on
-    9583308b65 (the 0.2 MPa run stopped at 3.5 % when the smallest sub-step's limit was 1e-2). With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°;
-    rerun on build af8e5f735d, and on d5cadb574f with the current macro solver: the same φ',
-    peaks within 0.1 %; one correction capped at 0.4 MPa). On the coarse
-    2 × 4 mesh with 100-grain cells all three runs complete the 5 % (φ' = 32.3°, build
-    af8e5f735d, and d5cadb574f with the current macro solver, identical; 32.5° on 9583308b65).
+- **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f; the FE² studies
+  of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
+  sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
+  strain change), the mesh studies resumed under session 17's versions of those rules (which act only
+  where a run would have stopped). The machine's speed varies by up to 1.8× between hours (CPU steal: the peer's reduced step took
+  14.0 s at 14:27 and 24.9 s at 17:47 on 2026-12-20), so the speed ratios below move with the
+  hour; the iteration counts do not.
+  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells, φ = 25°, 5 % in 20 steps): every
+    run completes the 5 % and peaks before the end: q = 0.3386, 0.6141 and 0.7842 MPa at
+    σ3 = 0.2, 0.3 and 0.4 MPa, φ' = 31.8° (paper 32.3°), c' = −0.025 MPa (paper 0.049);
+    tan φ'/tan φ = 1.33 (paper 1.36, Caquot π/2 = 1.571). 497, 276 and 660 Newton iterations,
+    47 min. Past the peak a Gauss point's cell has a slip cascade in one iterate and not in
+    the next; the cells then follow the iterates (committed after each) from residuals up to
+    1e-3, or 3e-2 at the smallest sub-step. At 0.4 MPa the cap on a correction's strain change
+    scaled 3 corrections at the smallest sub-step, and q softens monotonically to 0.432 MPa at
+    5 %. On af8e5f735d, without the cap, q had dropped to 0.299 MPa at 4 % and recovered to
+    0.425 at 5 %: checked, the deformation had gathered into one element, whose cell dilated by
+    5.1 % and came apart (no load-bearing contact, zero stress and tangent), and two steps later
+    was back in contact. One cell at 0.2 MPa comes apart at 5 % on both builds (the tables'
+    "cells come apart" column).
+  - Its variants: `--follow-tol 1e-2` gives the same peaks with 330, 195 and 161 Newton
+    iterations; at 0.3 MPa q drops from 0.459 to 0.243 MPa in the last step, where 3 cells come
+    apart. `--accept-tol 1e-4` and `--accept-tol 1e-3` (one worker, 3867 s) are identical to the
+    default run, figure for figure (497, 276, 660 iterations, 0 loose steps): the cells'
+    following took every stalled iterate, so none was accepted.
+  - With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse 2 × 4
+    mesh with 100-grain cells φ' = 32.3°; with 50-grain cells (to 4 %) 37.3° and 30.0° at φ = 25°
+    and 15°: small cells and a coarse mesh overestimate the strength (in the particle-count
+    study the 50-grain seed-1 cell, the one these runs use at 0.2 MPa, reaches σ1/σ3 = 2.88 by 1.6 %, the
+    1600-grain cells 2.62 on average).
+  - Mesh study (50-grain cells, 4 % in 16 steps). Identical cells: peaks 0.763, 0.511, 0.423
+    and 0.387 MPa from 1 × 2 to 8 × 16 (the first three at the last step: lower bounds); the
+    8 × 16 run completes the 4 % (q = 0.363 MPa at 4 %) with the cap on a correction's strain
+    change; without it, a correction asked one cell for a strain increment of order 1 and the run stopped at
+    λ = 0.990 of its last step. Heterogeneous cells: peaks 0.693, 0.439, 0.413 and 0.377 MPa
+    from 1 × 2 to 8 × 16, every mesh completes the 4 % (4 × 8: one cell collapses, losing 0.25
+    of its 0.59 MPa under a 1.5e-4 strain increment and not under 1.5e-5, and is followed;
+    8 × 16: q = 0.296 MPa at 4 %, 8 cells come apart there). Up to 1 % the coarser meshes are
+    within 0.7–9.6 % of the 8 × 16 curve (the 1 × 2 mesh the farthest); past the peak the
+    curve depends on the mesh, as the paper's unregularised model predicts.
   - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
     cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
     at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
     and 0.4 MPa), then hovers about zero; the band it admits lies at 48–61° to σ3 (median of the
     losing steps 49–54°), between Roscoe (48–52°) and Coulomb (57–61°), like the DEM specimen's
     bands (50°/56°; 46°/49° post-peak). In the FE² runs on 2 × 4 meshes the first Gauss points
-    lose it at 1.0–2.75 %, before every peak, in up to 50–78 % of the specimen: the macro
+    lose it at 1.0–2.75 %, before every peak, in up to 50–75 % of the specimen: the macro
     problem is then no longer elliptic there (unregularised, as the paper says). The macro Newton
-    is not stopped by it: it keeps converging in 3–5 iterations, and where it first cuts a step
-    back (3 of the 9 2 × 4 runs, and the 4 × 8 run of the mesh study), that comes 2–13 steps
-    after the first loss.
+    is not stopped by it: where it first cuts a step back (3 of the 9 2 × 4 runs, and the 4 × 8
+    run of the mesh study), that comes 2–8 steps after the first loss.
   - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
-    9 % above it, at 2.75 % against 1.40 % (specimen_dem/table.md, rerun: the DEM specimen
-    anew, the same to the digit). Coarser FE² meshes overestimate the DEM peak more (1.38–1.63×);
-    8 × 16 with 50-grain cells 1.24×, with random cells 0.377/0.310 = 1.21×. The DEM specimen
-    forms an X of bands at 50°/56°; no FE² run forms a clear band: band contrast at most 1.76
-    (8 × 16, identical cells; 1.70 with random cells) against the DEM's 3.71, although their
-    cells admit bands from 0.75–1.25 % on. On a7ac3a632d every heterogeneous mesh completed
-    the 4 %, and so on d5cadb574f with the new rules (above). The
-    8 × 16 run had stopped at 2.5 %: one cell failed every trial, however small, because its
-    closing bound counted the 27 % stretch since its candidates were made against the largest
-    margin. The GEM now makes them again there. Past 2.5 % the 8 × 16 curve depends on the
-    Newton iterates: the optional line search (--line-search 4) gives q = 0.326 against
-    0.284 MPa at 2.75 %. At 4 %, 7 of its 512 cells carry under 1 % of the largest stress.
-    Those cells have opened where the specimen stretched 9–13 % laterally and dilated 3.6–8 %,
-    and none has an unseen overlap. An earlier run, which reached 3.75 %, had accepted cells
-    whose grains had moved beyond their candidate pairs (fixed since; the same peak to 0.2 %).
-    audit_fe2_cells.py checks every FE² run kept in validation/work/. Its four heterogeneous runs
-    have no overlapping pair without a contact among 59 778 (a direct search over image shifts).
-    On 2026-12-20 it found none in 20 earlier runs either (since lost with the cache), and no
-    Gauss point that lost its stress but one, a real one (the 4 × 8 / 200-grain / 0.2 MPa run's
-    point 16 at 5 %: −5 / −8 kPa, with all 280 of its overlapping pairs loaded).
+    9 % above it, at 2.50 % against 1.40 % (specimen_dem/table.md; the DEM specimen rerun anew on
+    2026-12-21, the same 102 555 steps and figures to the digit as on 2026-12-20). Coarser FE²
+    meshes overestimate the DEM peak more (1.37–1.65×); 8 × 16 with 50-grain cells 1.25×, with
+    random cells 0.377/0.310 = 1.22×. The DEM specimen forms an X of bands at 50°/56°; no FE²
+    run forms a clear band: band contrast at most 1.82 (8 × 16, identical cells; 1.51 with random
+    cells in the mesh study) against the DEM's 3.71, although their cells admit bands from
+    0.75–1.25 % on. Past 2.5 % the 8 × 16 curve depends on the Newton iterates: the optional line search
+    (--line-search 4) gave q = 0.326 against 0.284 MPa at 2.75 % on an earlier build. At 4 %, 8
+    of its 512 random cells carry under 1 % of the largest stress: they have come apart (no
+    load-bearing contact) where the specimen stretches and dilates. audit_fe2_cells.py checks
+    the final cells of all 32 FE² runs kept for this report: no pair of overlapping grains
+    without a contact among 871 844 (a direct search over image shifts). Points under 1 % of
+    the largest stress appear only late past the peak, where cells come apart or nearly: point
+    111 at 5 % in the 4 × 8 / 200-grain 0.2 MPa runs, 7 points at the last step of the
+    `--follow-tol 1e-2` run at 0.3 MPa (3 of them come apart), and the heterogeneous 4 × 8 and
+    8 × 16 runs.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak (5 and 10 steps to 0.5 and 1 %), ours is 16.7× (bench_fe2.py; 10.4× in a
-    run two hours earlier on the previous build, where the peer's step took 14.7 s against
-    22.1 s; 14.8× on the previous machine) and 13.8× (peer_study.py; 15.8× on the previous
-    machine) faster, with its cells in equilibrium to 7e-9 against the peer's 0.14.
-    Extrapolated to the peer's 512 cells, against the peer's step on the same machine (its
-    reduced step × 16): 11.2× over the first 5 steps (7.4× against the earlier measurement of
-    the peer), but **0.52× over the peer's whole path (100 steps to 10 %; 0.35× against the
-    earlier measurement)**: past the peak our step costs 21.4× its pre-peak cost (a 1 × 1 run
-    of the same cells, which completes the 100 steps), the peer's does not grow. Goal 20×.
-    Rerun on build a7ac3a632d: 13.3× on the reduced problem, 7.3× / 0.33× extrapolated; the
-    whole path took 771 s with 21 cut-backs (661 s with 8 before), because of the cap on a
-    Newton step's grain move (1 mean radius) added the day before. With the cap at 4 radii
-    (build 290a77c1e1): 10.7× on the reduced problem (peer 12.81 s, ours 1.19 s per step), the
-    whole path back to 531 iterations and 8 cut-backs in 535 s, 6.3× / 0.35× extrapolated. With
-    the macro solver restoring the cells' kept trials at its best iterate instead of solving
-    them again (five of those cut-backs came from re-solved best iterates landing above
-    follow_tol; bench_fe2.md): 488 s, 513 iterations, 4 cut-backs; 10.8× on the reduced
-    problem (peer 12.98 s, ours 1.20 s per step), 6.9× / 0.40× extrapolated. With the cells'
-    block LU (build af8e5f735d, 2026-12-20 14:27): 16.2× on the reduced problem (peer 14.03 s,
-    ours 0.87 s per step), the whole path in 349 s (680 iterations, 18 cut-backs, another
-    post-peak path from round-off; the same peak), 8.5× / 0.68× extrapolated. Rerun on
-    d5cadb574f (17:47, a slower hour): the same path to the last count in 428 s; 14.4× on the
-    reduced problem (peer 24.91 s, ours 1.73 s), 11.2× / 0.92× against that run's peer.
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.2× as long as the DEM curve
-    of the same pre-peak accuracy with the block LU (6.0 s against 5.0 s on build af8e5f735d, a
-    busier hour; 8.7 s against 6.6 s, 1.3×, on d5cadb574f, the same counts, in a slower hour;
-    5.6 s against 3.5 s, 1.6×, on d5cadb574f once the DEM rows were read 3.5× faster: half of the
-    DEM times before were our reading of its scene); 1.6× before (5.8 s against 3.7 s on build 290a77c1e1; 6.8 s against
-    4.0 s, 1.7×, on a7ac3a632d; the same iterations and curve on both; 8.6 s against 6.2 s, 1.4×, on a busier machine the day before;
-    2.0× before the near-pair evaluation); before the peak GEM is about 3× faster (goal: 10×
-    faster overall).
+    before the peak: ours is 17.2× faster on 16 cells over 10 steps, one process each
+    (peer_study.py: 19.14 s against 1.11 s per step), and 14.4× on 32 cells over 5 steps, two
+    processes each (bench_fe2.py: 12.64 s against 0.88 s), with its cells in equilibrium to
+    7e-9 against the peer's 0.14. Extrapolated to the peer's 512 cells, against the peer's step
+    on the same machine (its reduced step × 16): 7.3× over the first 5 steps, but **0.49× over
+    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 14.9× its
+    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 446 s with
+    680 Newton iterations and 18 cut-backs, the same counts as on 2026-12-20), the peer's does
+    not grow. Goal 20×. On that path (its run of 2026-12-20, the same counts) the 6 steps with
+    cut-backs took 151 of 428 s: once a step is cut, its sub-steps keep that size to its end
+    (steps 52 and 82: 29–30 sub-steps of about 2 Newton iterations each); the other steps past
+    the peak take 4–15 iterations and cell solves that relax. Earlier runs of the benchmark on this build and the one before
+    gave 14.4–16.2× on the reduced problem and 0.68–0.92× over the whole path against the peer
+    measured then (its reduced step took 12.6–24.9 s in different hours).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.0× as long as the DEM curve
+    of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the
+    peak): 6.7 s against 3.3 s. The counts are the same as on 2026-12-20 23:14 (2845 iterations,
+    2651 pseudo-transient, 41111 relaxation steps), when it took 5.6 s against 3.5 s (1.6×);
+    the hour's CPU steal made each Newton iteration 1.37 ms against 0.98. GEM takes 0.24 s up
+    to the first peak (2 %, 20 steps) and 6.4 s after it: past the peak every step meets
+    rearrangements (481 relaxation steps and 33 pseudo-transient iterations per step on
+    average). Goal: 10× faster than DEM.
 
 """
 
