@@ -179,15 +179,15 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
 - **The run.** `report.py --all` at commit 3db82f0 (GEM build d5cadb574f, macro solver
   2cf76f4a4a), in a clone of main, on 2026-12-21 02:23–02:56 UTC, with no other job on the
   machine: every study exited 0. It reran the benchmarks anew (bench_cell.py, bench_fe2.py and
-  its `--quick` mode, peer_study.py, the audit) and found every other study's runs finished in
+  its `--quick` mode, peer_study.py) and the audit of the FE² cells, and found every other study's runs finished in
   its caches, made by that study's own full-mode run on the same build (2026-12-20 16:49 to
   2026-12-21 02:12; each study's header gives its date and wall time), so it only
   post-processed them: 1970 s in all, of which the benchmarks 1059 s, the DEM specimen 405 s
   (it consolidated its specimen again, that cache missing, to the same interior void ratio
-  and coordination, and resumed its finished test) and
-  the audit 192 s. Those runs took about 6 h of wall time together, so from nothing
-  `report.py --all` takes about 6 h here. This file was then regenerated from
-  its results by `report.py` with this summary, hence the short times above.
+  and coordination, and resumed its finished test) and the audit 192 s. Those runs took
+  about 6 h of wall time together, so from nothing `report.py --all` takes about 6 h here.
+  This file was then regenerated from its results by `report.py` with this summary, hence
+  the short times above.
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), with every packing made anew by YADE.
@@ -222,10 +222,10 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
 - **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f; the FE² studies
   of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
   sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
-  strain change), the mesh studies resumed under session 17's versions of those rules (which act only
-  where a run would have stopped). The machine's speed varies by up to 1.8× between hours (CPU steal: the peer's reduced step took
-  14.0 s at 14:27 and 24.9 s at 17:47 on 2026-12-20), so the speed ratios below move with the
-  hour; the iteration counts do not.
+  strain change), the mesh studies resumed under session 17's versions of those rules (which act
+  only where a run would have stopped). The machine's speed varies by up to 1.8× between
+  hours (CPU steal: the peer's reduced step took 14.0 s at 14:27 and 24.9 s at 17:47 on
+  2026-12-20), so the speed ratios below move with the hour; the iteration counts do not.
   - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells, φ = 25°, 5 % in 20 steps): every
     run completes the 5 % and peaks before the end: q = 0.3386, 0.6141 and 0.7842 MPa at
     σ3 = 0.2, 0.3 and 0.4 MPa, φ' = 31.8° (paper 32.3°), c' = −0.025 MPa (paper 0.049);
