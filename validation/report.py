@@ -368,10 +368,10 @@ def section_existing(report, rerun, quick=False, failed=None):
         if os.path.exists(path):
             with open(path) as f:
                 text = f.read()
+            # its own first line dates the run (a file's modification time is only its checkout's)
             first = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")][:1]
-            out.append(f"- `validation/{script}` → [{rel(path, report)}]({rel(path, report)}) "
-                       f"(written {time.strftime('%Y-%m-%d %H:%M', time.localtime(os.path.getmtime(path)))}"
-                       f"{'; ' + first[0] if first else ''})")
+            out.append(f"- `validation/{script}` → [{rel(path, report)}]({rel(path, report)})"
+                       f"{' (' + first[0] + ')' if first else ''}")
         else:
             out.append(f"- `validation/{script}`: no results at {rel(path, report)} (run it, or `report.py --all`)")
     return "\n".join(out) + "\n"
