@@ -79,6 +79,7 @@ void Cell::evaluate(bool jacobian) {
         full = !(closing < 0.5 * nl.skin);
     }
     force_.setZero(3 * n_);
+    loaded_contacts_.assign(n_, 0);
     if (full) {
         fn_.setZero(m);
         ft_.setZero(m);
@@ -88,6 +89,8 @@ void Cell::evaluate(bool jacobian) {
         status_.assign(m, Open);
         bonded_.assign(m, 0);
         nl.pairs.clear();
+        nl.branch.clear();
+        nl.reach.clear();
         nl.du = du_;
         nl.F = F;
         nl.skin = kNearSkin * (n_ ? r_.mean() : 0.0);
@@ -103,30 +106,38 @@ void Cell::evaluate(bool jacobian) {
             slide_geometry_.row(c).setZero();
         }
     }
-    Vec3 S = Vec3::Zero();
     Mat3 dS_de = Mat3::Zero();
     if (jacobian) {
         stiff_.clear();
         B_.setZero(3 * n_, 3);
         Cs_.setZero(3, 3 * n_);
     }
-    double sum_f = 0.0;
-    int n_loaded = 0;
+    // Sums over the loaded pairs, in pair order: stress times volume, force magnitudes, count.
+    struct Sums {
+        Vec3 S = Vec3::Zero();
+        double f = 0.0;
+        int loaded = 0;
+    };
+    Sums sums;
 
-    // One pair's contribution; the Jacobian's part compiled apart, out of the relaxation's path.
-    auto visit = [&](std::size_t c, auto with_jacobian) {
+    // One pair's contribution, given its committed branch vector l0 and sum of radii (which
+    // the near list keeps); the Jacobian's part compiled apart, out of the relaxation's path.
+    auto visit = [&, F, kn, kt, mu](Sums& acc, std::size_t c, const Vec2& l0, double reach,
+                                    auto with_jacobian) __attribute__((always_inline)) {
         constexpr bool want_jacobian = decltype(with_jacobian)::value;
         const Pair& p = pairs_[c];
         const int i = p.i, j = p.j;
-        const Vec2 l0 = committed_branch(p);
         const Vec2 ui = du_.segment<2>(3 * i), uj = du_.segment<2>(3 * j);
         const double qi = du_[3 * i + 2], qj = du_[3 * j + 2];
         const Vec2 l = F * l0 + uj - ui;
-        const double reach = r_[i] + r_[j];
         bool bonded = path_ref_ ? ref_bonded_[c] : p.bonded;
         if (full) {
             const double near = reach + nl.skin;
-            if (p.bonded || bonded || l.squaredNorm() < near * near) nl.pairs.push_back(static_cast<int>(c));
+            if (p.bonded || bonded || l.squaredNorm() < near * near) {
+                nl.pairs.push_back(static_cast<int>(c));
+                nl.branch.push_back(l0);
+                nl.reach.push_back(reach);
+            }
             nl.lmax = std::max(nl.lmax, l0.norm());
         }
         if (!bonded && l.squaredNorm() >= reach * reach) return;
@@ -167,14 +178,16 @@ void Cell::evaluate(bool jacobian) {
         status_[c] = slip ? Slip : Stick;
         bonded_[c] = bonded;
         const Vec2 f = fn * n + ft * t;
-        sum_f += std::sqrt(fn * fn + ft * ft);
-        ++n_loaded;
+        acc.f += std::sqrt(fn * fn + ft * ft);
+        ++acc.loaded;
+        ++loaded_contacts_[i];
+        ++loaded_contacts_[j];
 
         force_.segment<2>(3 * i) += f;
         force_[3 * i + 2] += ft;
         force_.segment<2>(3 * j) -= f;
         force_[3 * j + 2] += ft;
-        S += Vec3(f[0] * l[0], f[1] * l[1], 0.5 * (f[0] * l[1] + f[1] * l[0]));
+        acc.S += Vec3(f[0] * l[0], f[1] * l[1], 0.5 * (f[0] * l[1] + f[1] * l[0]));
 
         if constexpr (!want_jacobian) return;
         ft_trial_[c] = ft_trial;
@@ -200,8 +213,9 @@ void Cell::evaluate(bool jacobian) {
         df_dz << -Df_l, df_q, Df_l, df_q;
         Eigen::Matrix<double, 1, 6> dft_dz;
         dft_dz << -dft_dl, dft_dq, dft_dl, dft_dq;
-        stiff_.push_back({static_cast<int>(c), {}});
-        stiff_.back().k << -df_dz, -dft_dz, df_dz, -dft_dz;
+        PairStiffness& ps = stiff_.emplace_back();
+        ps.pair = static_cast<int>(c);
+        ps.k << -df_dz, -dft_dz, df_dz, -dft_dz;
 
         Eigen::Matrix<double, 2, 3> L;
         L << l0[0], 0.0, 0.5 * l0[1], 0.0, l0[1], 0.5 * l0[0];
@@ -223,18 +237,24 @@ void Cell::evaluate(bool jacobian) {
         dS_de += Af * df_de + Al * L;
     };
     auto visit_all = [&](auto with_jacobian) {
+        Sums acc;
         if (full) {
-            for (std::size_t c = 0; c < m; ++c) visit(c, with_jacobian);
+            for (std::size_t c = 0; c < m; ++c) {
+                const Pair& p = pairs_[c];
+                visit(acc, c, committed_branch(p), r_[p.i] + r_[p.j], with_jacobian);
+            }
             nl.valid = true;
         } else {
-            for (const int c : nl.pairs) visit(static_cast<std::size_t>(c), with_jacobian);
+            for (std::size_t k = 0; k < nl.pairs.size(); ++k)
+                visit(acc, static_cast<std::size_t>(nl.pairs[k]), nl.branch[k], nl.reach[k], with_jacobian);
         }
+        sums = acc;
     };
     if (jacobian) visit_all(std::true_type{});
     else visit_all(std::false_type{});
 
-    stress_ = S / V;
-    mean_force_ = n_loaded ? sum_f / n_loaded : 0.0;
+    stress_ = sums.S / V;
+    mean_force_ = sums.loaded ? sums.f / sums.loaded : 0.0;
     if (jacobian) {
         Cs_ /= V;
         const Eigen::RowVector3d dV_de = V0 * Eigen::RowVector3d(F(1, 1), F(0, 0), -0.5 * e_[2]);
@@ -332,11 +352,12 @@ void Cell::free_rotation_steps(VecX& d_u, const Vec3& d_e) const {
 void Cell::compute_closing_bound() {
     const Mat2 Fs = Mat2::Identity() + strain_matrix(e_);
     const Mat2 Ftot = Fs * F_since_;
-    double wmax = 0.0;
+    double w2max = 0.0;  // sqrt is monotonic: the root of the largest square is the largest norm
     for (int a = 0; a < n_; ++a) {
         const Vec2 w = Fs * w_since_.row(a).transpose() + du_.segment<2>(3 * a);
-        wmax = std::max(wmax, w.norm());
+        w2max = std::max(w2max, w.squaredNorm());
     }
+    const double wmax = std::sqrt(w2max);
     const double g = (Ftot - Mat2::Identity()).operatorNorm();
     closing_bound_ = g < 1.0 ? 2.0 * wmax + g * (2.0 * rmax_ + margin_) / (1.0 - g)
                              : std::numeric_limits<double>::infinity();
@@ -660,7 +681,6 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         const double m_u = 2.5 * (1.0 + law_.tan_phi) * kn + 4.5 * kt, m_q = 5.0 * kt;
         const Vec3 ce = Ce_.diagonal().cwiseAbs();
         VecX v = VecX::Zero(ndof), mass(ndof), acc(ndof);
-        std::vector<int> contacts;
         double dt = 0.5 * dt_max, alpha = 0.1;
         int positive = 0;
         double best = std::max(rf, rs);
@@ -674,10 +694,9 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
                 return;
             }
             if (path) set_path_reference();
-            per_grain(loaded, contacts);
             for (int a = 0; a < n_; ++a) {
-                mass[3 * a] = mass[3 * a + 1] = (contacts[a] + 1) * m_u;
-                mass[3 * a + 2] = (contacts[a] + 1) * m_q;
+                mass[3 * a] = mass[3 * a + 1] = (loaded_contacts_[a] + 1) * m_u;
+                mass[3 * a + 2] = (loaded_contacts_[a] + 1) * m_q;
             }
             if (force_.dot(v) >= 0.0) {
                 if (++positive > 5) {

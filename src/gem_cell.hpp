@@ -232,6 +232,7 @@ private:
     std::vector<int> status_;
     std::vector<char> bonded_;
     VecX force_;          // unbalanced generalised forces (3N)
+    std::vector<int> loaded_contacts_;  // loaded contacts of every grain (N)
     Vec3 stress_ = Vec3::Zero();
     double mean_force_ = 0.0;
     // -dG/dz of every loaded pair of the trial state, z = (ui, qi, uj, qj), G = (f, ft, -f, ft)
@@ -283,6 +284,8 @@ private:
     // state: a copy, a commit and new pairs start without it.
     struct NearPairs {
         std::vector<int> pairs;
+        std::vector<Vec2> branch;    // their committed branch vectors (committed_branch)
+        std::vector<double> reach;   // and sums of radii, in the same order
         VecX du;            // fluctuation of the full pass
         Mat2 F;             // 1 + strain of the full pass
         double skin = 0.0;  // kNearSkin mean radii
