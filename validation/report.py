@@ -414,8 +414,8 @@ def main(argv=None):
     m = C.machine()
     cmd = "/usr/bin/python3 validation/report.py " + " ".join(argv if argv is not None else sys.argv[1:])
     head = [f"# Validation report{' (quick)' if args.quick else ''}: the paper's cell-level studies (§4)\n",
-            f"Made by `cd /work/main && {cmd.strip()}` on {m['date']}: {m['cores']} cores, load average "
-            f"{m['load_1_5_15']} (1/5/15 min, at the end; the machine is shared), OMP_NUM_THREADS={m['omp_threads']}, "
+            f"Made by `{cmd.strip()}` (from the repository's root) on {m['date']}: {m['cores']} cores, load average "
+            f"{m['load_1_5_15']} (1/5/15 min, at the end), OMP_NUM_THREADS={m['omp_threads']}, "
             f"GEM solver of commit {solver} (built privately under validation/work/solver_{solver}/, build hash {C.solver_key()}). Wall time {time.perf_counter() - t0:.0f} s "
             f"({', '.join(f'{k} {v:.0f} s' for k, v in times.items())}; cached packings and finished tests are reused "
             "from validation/work/, so a rerun only redoes what changed).\n",
