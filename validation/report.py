@@ -186,11 +186,18 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   (it consolidated its specimen again, that cache missing, to the same interior void ratio
   and coordination, and resumed its finished test) and the audit 192 s. Those runs took
   about 6 h of wall time together, so from nothing `report.py --all` takes about 6 h here.
-  This file was then regenerated from its results by `report.py` with this summary, hence
-  the short times above.
+  This file was then regenerated from its results by `report.py` with this summary.
+- **This regeneration.** GEM build 92f401d57f (commit c9539b3) only makes the relaxation's
+  force evaluation cheaper and changes no result. `report.py` reran the cell-level studies on it
+  (2026-12-21 04:30, 194 s with the packings cached), and every figure of sections 1–3 (the 30
+  particle-count curves, the spring and structure tables) is the same as d5cadb574f's to the
+  last digit, wall times aside. The benchmarks of section 4 were rerun on it (04:06–04:17),
+  with the same iteration counts as on d5cadb574f. The other studies of section 4 are those
+  of d5cadb574f; 92f401d57f reproduces them to the last digit where checked (the 200-grain
+  biaxial of bench_cell.py, the three 2 × 4 / 50-grain φ = 15° FE² runs).
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
-  af8e5f735d), with every packing made anew by YADE.
+  af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
   No test failed or reached the 120 s cap. That run took 1990 s on a machine shared with
   other studies: structure 1213 s (packing all 30 cells), particle count 487 s for its 30
   tests (316 s on fe27786b95, also shared), springs 290 s. Against
@@ -219,7 +226,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f; the FE² studies
+- **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f, the benchmarks
+  on 92f401d57f (the same results); the FE² studies
   of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
   sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
   strain change), the mesh studies resumed under session 17's versions of those rules (which act
@@ -287,28 +295,29 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     `--follow-tol 1e-2` run at 0.3 MPa (3 of them come apart), and the heterogeneous 4 × 8 and
     8 × 16 runs.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak: ours is 17.2× faster on 16 cells over 10 steps, one process each
-    (peer_study.py: 19.14 s against 1.11 s per step), and 14.4× on 32 cells over 5 steps, two
-    processes each (bench_fe2.py: 12.64 s against 0.88 s), with its cells in equilibrium to
+    before the peak: ours is 16.5× faster on 16 cells over 10 steps, one process each
+    (peer_study.py: 12.91 s against 0.78 s per step), and 11.7× on 32 cells over 5 steps, two
+    processes each (bench_fe2.py: 9.08 s against 0.77 s), with its cells in equilibrium to
     7e-9 against the peer's 0.14. Extrapolated to the peer's 512 cells, against the peer's step
-    on the same machine (its reduced step × 16): 7.3× over the first 5 steps, but **0.49× over
-    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 14.9× its
-    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 446 s with
-    680 Newton iterations and 18 cut-backs, the same counts as on 2026-12-20), the peer's does
-    not grow. Goal 20×. On that path (its run of 2026-12-20, the same counts) the 6 steps with
-    cut-backs took 151 of 428 s: once a step is cut, its sub-steps keep that size to its end
-    (steps 52 and 82: 29–30 sub-steps of about 2 Newton iterations each); the other steps past
-    the peak take 4–15 iterations and cell solves that relax. Earlier runs of the benchmark on this build and the one before
-    gave 14.4–16.2× on the reduced problem and 0.68–0.92× over the whole path against the peer
-    measured then (its reduced step took 12.6–24.9 s in different hours).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.0× as long as the DEM curve
+    on the same machine (its reduced step × 16): 8.0× over the first 5 steps, but **0.54× over
+    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 14.7× its
+    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 251 s with
+    680 Newton iterations and 18 cut-backs, the same counts as on d5cadb574f, where it took
+    446 s in a slower hour), the peer's does not grow. Goal 20×. On that path the steps with
+    cut-backs are the slowest (steps 82 and 52: 31 and 25 s): once a step is cut, its
+    sub-steps keep that size to its end (29–30 sub-steps of about 2 Newton iterations each);
+    the other steps past the peak take 4–15 iterations and cell solves that relax. Earlier runs
+    of the benchmark on d5cadb574f and the build before gave 14.4–16.2× on the reduced problem
+    and 0.49–0.92× over the whole path against the peer measured then (its reduced step took
+    12.6–24.9 s in different hours).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.5× as long as the DEM curve
     of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the
-    peak): 6.7 s against 3.3 s. The counts are the same as on 2026-12-20 23:14 (2845 iterations,
-    2651 pseudo-transient, 41111 relaxation steps), when it took 5.6 s against 3.5 s (1.6×);
-    the hour's CPU steal made each Newton iteration 1.37 ms against 0.98. GEM takes 0.24 s up
-    to the first peak (2 %, 20 steps) and 6.4 s after it: past the peak every step meets
+    peak): 4.5 s against 1.8 s, in a fast hour for both (on d5cadb574f 6.7 s against 3.3 s,
+    2.0×, and 5.6 s against 3.5 s, 1.6×, in other hours). The counts are the same on both
+    builds (2845 iterations, 2651 pseudo-transient, 41111 relaxation steps). GEM takes 0.20 s
+    up to the first peak (2 %, 20 steps) and 4.3 s after it: past the peak every step meets
     rearrangements (481 relaxation steps and 33 pseudo-transient iterations per step on
-    average). Goal: 10× faster than DEM.
+    average), and the iterations take 57 % of the time. Goal: 10× faster than DEM.
 
 """
 
