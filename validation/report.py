@@ -194,7 +194,8 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   last digit, wall times aside. The benchmarks of section 4 were rerun on it (04:06–04:17),
   with the same iteration counts as on d5cadb574f. The other studies of section 4 are those
   of d5cadb574f; 92f401d57f reproduces them to the last digit where checked (the 200-grain
-  biaxial of bench_cell.py, the three 2 × 4 / 50-grain φ = 15° FE² runs).
+  biaxial of bench_cell.py, the three 2 × 4 / 50-grain φ = 15° FE² runs and the three 2 × 4 /
+  100-grain φ = 25° runs, whose cells follow stalled iterates in 7 steps).
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
