@@ -248,7 +248,7 @@ def report_md(res, quick):
         f"`{res.get('command', '')}` — {m.get('started', m['date'])}, {m['cores']} cores, load average "
         f"{' / '.join(f'{x:.2f}' for x in res['load_average_at_start'])} at the start"
         + (f" and {' / '.join(f'{x:.2f}' for x in res['load_average_at_end'])} at the end" if "load_average_at_end" in res else "")
-        + " (1/5/15 min; the machine is shared with other benchmarks), "
+        + " (1/5/15 min), "
         f"GEM build {o['build']}, wall time {res.get('wall_time', float('nan')):.0f} s.", "",
         f"Problem: biaxialSmooth reduced — 50 mm × 100 mm, smooth platens, σ3 = {P['sigma3'] / 1e3:g} kPa, "
         f"Δε = 1e-3 per step, {P['steps']} steps, mesh {P['mesh']} = {P['points']} cells "
