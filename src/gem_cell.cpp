@@ -237,6 +237,8 @@ void Cell::evaluate(bool jacobian) {
         dS_de += Af * df_de + Al * L;
     };
     auto visit_all = [&](auto with_jacobian) {
+        // The sums are a local of the loop, not captured by `visit`, so that the compiler keeps
+        // them in registers (no store through a captured reference per pair).
         Sums acc;
         if (full) {
             for (std::size_t c = 0; c < m; ++c) {
