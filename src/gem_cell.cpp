@@ -89,15 +89,14 @@ void Cell::evaluate(bool jacobian) {
         status_.assign(m, Open);
         bonded_.assign(m, 0);
         nl.pairs.clear();
-        nl.branch.clear();
-        nl.reach.clear();
         nl.du = du_;
         nl.F = F;
         nl.skin = kNearSkin * (n_ ? r_.mean() : 0.0);
         nl.lmax = 0.0;
     } else {
         // Only the near pairs were written since the full pass.
-        for (const int c : nl.pairs) {
+        for (const NearPair& q : nl.pairs) {
+            const int c = q.c;
             fn_[c] = ft_[c] = 0.0;
             status_[c] = Open;
             bonded_[c] = 0;
@@ -134,9 +133,7 @@ void Cell::evaluate(bool jacobian) {
         if (full) {
             const double near = reach + nl.skin;
             if (p.bonded || bonded || l.squaredNorm() < near * near) {
-                nl.pairs.push_back(static_cast<int>(c));
-                nl.branch.push_back(l0);
-                nl.reach.push_back(reach);
+                nl.pairs.push_back({static_cast<int>(c), l0, reach});
             }
             nl.lmax = std::max(nl.lmax, l0.norm());
         }
@@ -151,8 +148,8 @@ void Cell::evaluate(bool jacobian) {
         Vec2 dl;
         if (path_ref_) {
             ft0 = ref_loaded_[c] ? ref_ft_[c] : 0.0;
-            dl = l - ref_l_.row(c).transpose();
-            dut = dl.dot(t) - (qi - ref_q_[i]) - (qj - ref_q_[j]);
+            dl = l - (ref_F_ * l0 + ref_du_.segment<2>(3 * j) - ref_du_.segment<2>(3 * i));
+            dut = dl.dot(t) - (qi - ref_du_[3 * i + 2]) - (qj - ref_du_[3 * j + 2]);
         } else {
             ft0 = p.active ? p.ft : 0.0;
             dl = l - l0;
@@ -247,8 +244,8 @@ void Cell::evaluate(bool jacobian) {
             }
             nl.valid = true;
         } else {
-            for (std::size_t k = 0; k < nl.pairs.size(); ++k)
-                visit(acc, static_cast<std::size_t>(nl.pairs[k]), nl.branch[k], nl.reach[k], with_jacobian);
+            for (const NearPair& q : nl.pairs)
+                visit(acc, static_cast<std::size_t>(q.c), q.branch, q.reach, with_jacobian);
         }
         sums = acc;
     };
@@ -266,16 +263,9 @@ void Cell::evaluate(bool jacobian) {
 }
 
 void Cell::set_path_reference() {
-    const Mat2 F = Mat2::Identity() + strain_matrix(e_);
     const std::size_t m = pairs_.size();
-    ref_l_.resize(m, 2);
-    for (std::size_t c = 0; c < m; ++c) {
-        const Pair& p = pairs_[c];
-        const Vec2 l = F * committed_branch(p) + du_.segment<2>(3 * p.j) - du_.segment<2>(3 * p.i);
-        ref_l_.row(c) = l.transpose();
-    }
-    ref_q_.resize(n_);
-    for (int a = 0; a < n_; ++a) ref_q_[a] = du_[3 * a + 2];
+    ref_F_ = Mat2::Identity() + strain_matrix(e_);
+    ref_du_ = du_;
     ref_ft_ = ft_;
     ref_loaded_.resize(m);
     for (std::size_t c = 0; c < m; ++c) ref_loaded_[c] = status_[c] != Open;
@@ -657,7 +647,6 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         for (std::size_t c = 0; c < pairs_.size(); ++c)
             if (keep(status_[c])) ++n[pairs_[c].i], ++n[pairs_[c].j];
     };
-    auto loaded = [](int status) { return status != Open; };
     // Explicit damped relaxation of the grains (FIRE, Bitzek et al. 2006, in the semi-implicit
     // form of Guenole et al. 2020) on the residual of the step, with the stress-driven strains of
     // `mask` relaxed towards their targets on the affine stiffness. The mass of every degree of
@@ -866,8 +855,9 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
         // rotation is undetermined (only the regularization fixes it, so iterations can spin
         // them arbitrarily): their rotation increment is reset to zero unless that unbalances
         // the cell.
-        std::vector<int> held, sticking;
-        per_grain(loaded, held);
+        // (loaded_contacts_ counts them at the converged state: every path above ends in evaluate.)
+        const std::vector<int> held = loaded_contacts_;
+        std::vector<int> sticking;
         const VecX du_converged = du_;
         bool pinned = false;
         for (int a = 0; a < n_; ++a)

@@ -247,11 +247,13 @@ private:
     Mat3 Ce_ = Mat3::Zero();  // dSigma/de
     Mat3 tangent_ = Mat3::Zero();
     // Reference of the tangential return mapping of the trial state: the committed state, or,
-    // once a dissipative relaxation has moved it (path_ref_), the last state on its path: per
-    // pair the branch vector, tangential force, loaded and bonded flags there, per grain r dtheta.
+    // once a dissipative relaxation has moved it (path_ref_), the last state on its path: its
+    // strain and grain displacements (a pair's branch vector there is ref_F_ l0 + u_j - u_i of
+    // ref_du_, evaluated where needed), per pair the tangential force, loaded and bonded flags.
     bool path_ref_ = false;
-    MatX ref_l_;
-    VecX ref_ft_, ref_q_;
+    Mat2 ref_F_ = Mat2::Identity();
+    VecX ref_du_;
+    VecX ref_ft_;
     std::vector<char> ref_loaded_, ref_bonded_;
     MatX predictor_;        // committed dU/dE
     MatX trial_predictor_;  // dU/dE of the last converged solve
@@ -282,10 +284,13 @@ private:
     // plus the strain change times the longest branch), evaluate() visits only these, in the
     // same order, so its results are those of a full pass to the last bit. Not part of the
     // state: a copy, a commit and new pairs start without it.
+    struct NearPair {
+        int c;         // index into pairs_
+        Vec2 branch;   // committed branch vector (committed_branch)
+        double reach;  // sum of radii
+    };
     struct NearPairs {
-        std::vector<int> pairs;
-        std::vector<Vec2> branch;    // their committed branch vectors (committed_branch)
-        std::vector<double> reach;   // and sums of radii, in the same order
+        std::vector<NearPair> pairs;
         VecX du;            // fluctuation of the full pass
         Mat2 F;             // 1 + strain of the full pass
         double skin = 0.0;  // kNearSkin mean radii
