@@ -118,6 +118,72 @@ def test_step_cutback_recovers_and_fails_clearly(tmp_path):
         run_biaxial(str(tmp_path / "fail"), factory=HyperbolicFactory(S3, max_dstrain=1e-5), max_cutbacks=2, **case)
 
 
+class HardStart(HyperbolicElastic):
+    """A law that refuses trial increments above 3e-4 (max norm) while its committed |ε_yy| is
+    below 1e-3: a hard first fifth of a 0.5 % step, which needs 1/32 of the step, and easy
+    afterwards. ``crash_at``: raise RuntimeError (a crash, not a cell failure) at that commit,
+    counted over all points in the process."""
+
+    crash_at = None
+    commits = 0
+
+    def __init__(self, point):
+        super().__init__(4.8e7, 1.9e7, 2e5, stress0=isotropic_stress(S3))
+
+    def trial(self, dstrain):
+        if abs(self.strain[1]) < 1e-3 and np.max(np.abs(dstrain)) > 3e-4:
+            raise ConvergenceError("increment above 3e-4 at the hard start", residual=math.inf)
+        return super().trial(dstrain)
+
+    def commit(self):
+        HardStart.commits += 1
+        if HardStart.commits == HardStart.crash_at:
+            raise RuntimeError("crash")
+        super().commit()
+
+
+def test_cut_back_sub_steps_grow_again_and_resume_the_same(tmp_path):
+    """Step 1 is cut to 1/32 by the hard start. Without grow_after its 32 sub-steps keep that
+    size; with grow_after=2 they double after two converged ones (and are cut again while the
+    law still refuses them), back to a half step once the start is passed: fewer sub-steps, the
+    same curve (the law is a function of the strain), and a run that crashes mid-step and is
+    resumed makes the same sub-steps and curve to the last bit."""
+    from yade_fe2.curves import read_curve
+    from yade_fe2.fe2.checkpoint import load_checkpoint
+
+    kw = dict(sigma3=S3, axial_strain=0.01, steps=2, mesh="1x2", smooth=True, vtk=False, hdf5=False,
+              plots=False, save_cells="none", max_cutbacks=6)
+    plain = run_biaxial(str(tmp_path / "plain"), factory=HardStart, **kw)
+    grown = run_biaxial(str(tmp_path / "grown"), factory=HardStart, grow_after=2, **kw)
+    assert plain["regrown_substeps"] == 0 and grown["regrown_substeps"] >= 5
+    a, b = read_curve(str(tmp_path / "plain" / "curve.csv")), read_curve(str(tmp_path / "grown" / "curve.csv"))
+
+    def substeps(run):
+        return [r["substeps"] for r in load_checkpoint(str(tmp_path / run / "checkpoint.pkl"))["solver"]["records"]]
+
+    assert substeps("plain")[1:] == [32, 1]
+    assert 8 <= substeps("grown")[1] <= 20 and substeps("grown")[2] == 1
+    np.testing.assert_allclose(b["syy"], a["syy"], rtol=1e-7)
+    np.testing.assert_allclose(b["sxx"], -S3, rtol=1e-5)
+
+    out = str(tmp_path / "crashed")
+    HardStart.commits, HardStart.crash_at = 0, 8 * 11   # 8 points: the 11th converged sub-step
+    try:
+        with pytest.raises(RuntimeError, match="crash"):
+            run_biaxial(out, factory=HardStart, grow_after=2, **kw)
+    finally:
+        HardStart.crash_at = None
+    saved = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
+    assert saved["step"] == 0 and saved["pos"] > 0 and saved["regrown_substeps"] >= 1
+    again = run_biaxial(out, factory=HardStart, grow_after=2, resume=True, **kw)
+    c = read_curve(os.path.join(out, "curve.csv"))
+    assert again["regrown_substeps"] == grown["regrown_substeps"]
+    assert substeps("crashed") == substeps("grown")
+    assert np.array_equal(c["syy"], b["syy"]) and np.array_equal(c["exx"], b["exx"])
+    with pytest.raises(InputError, match="grow_after"):
+        run_biaxial(str(tmp_path / "bad"), factory=HardStart, grow_after=0, **kw)
+
+
 class Jump(HyperbolicElastic):
     """A law whose σ_xx jumps (by σ3) at ε_xx = 0.001: no lateral equilibrium exists near it."""
 

@@ -24,7 +24,9 @@ against its first steps):
     whole-path step time(512 cells) ≈ macro + cell time per step(reduced) × 512 / points × path factor
 
 Writes ``validation/results/bench_fe2.md`` / ``.json``; ``--quick`` runs a smaller reduced
-mesh and fewer steps (and the path to 2 % only).
+mesh and fewer steps (and the path to 2 % only). ``--grow-after N`` runs ours with the macro
+solver's ``grow_after`` (off by default, and in every study), where cut-back sub-steps double
+again after N converged ones, and writes ``bench_fe2[_quick]_growN.md`` / ``.json``.
 
 Where Debian's python3-escript is installed (``esys.escript`` importable with its
 ``run-escript3`` environment), the same run also **measures** the peer on the reduced problem:
@@ -51,9 +53,9 @@ PEER_STEP_TIME = 92.0  # s per load step, biaxialSmooth on 2 processes here (pee
 PEER_POINTS, PEER_GRAINS, PEER_STEPS = 512, 400, 100
 
 
-def run(out, law, mesh, steps, grains, workers, smooth=True):
-    """One smooth-platen biaxial run; a run that stops (ConvergenceError) is returned with the
-    steps it did and the reason (``stopped``)."""
+def run(out, law, mesh, steps, grains, workers, smooth=True, **kw):
+    """One smooth-platen biaxial run (``kw``: more options of ``run_biaxial``); a run that stops
+    (ConvergenceError) is returned with the steps it did and the reason (``stopped``)."""
     from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
 
@@ -69,7 +71,7 @@ def run(out, law, mesh, steps, grains, workers, smooth=True):
         summary = run_biaxial(out, law=law, factory=factory, sigma3=1e5, axial_strain=1e-3 * steps,
                               steps=steps, mesh=mesh, element="q4", smooth=smooth, tol=1e-6,
                               mode="processes" if workers > 1 else "serial", workers=workers,
-                              vtk=False, hdf5=False, plots=False, save_cells="none")
+                              vtk=False, hdf5=False, plots=False, save_cells="none", **kw)
     except ConvergenceError as exc:  # a result of the benchmark: reported with the steps done
         C.log(f"  stopped: {exc}")
         saved = load_checkpoint(os.path.join(out, "checkpoint.pkl"))
@@ -118,6 +120,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="reduced mesh 1x2, 3 steps; the path to 2 %% only")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-peer", action="store_true", help="skip the measured peer run on the reduced problem")
+    ap.add_argument("--grow-after", type=int, default=None,
+                    help="run ours with the macro solver's grow_after (cut-back sub-steps double again after this "
+                         "many converged ones; off by default, as in the studies); results to bench_fe2[_quick]_growN")
     args = ap.parse_args(argv)
     mesh, steps = ("1x2", 3) if args.quick else ("2x4", 5)
     work = os.path.join(C.WORK, "bench_fe2")
@@ -127,11 +132,12 @@ def main(argv=None):
     C.log(f"macro layer alone: 8x16 Q4, elastic law, {steps} steps")
     macro = run(os.path.join(work, "macro"), "elastic", "8x16", steps, PEER_GRAINS, 1)
     C.log(f"GEM cells: {mesh} Q4, {PEER_GRAINS}-grain cells, {steps} steps, {args.workers} workers")
-    gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers)
+    grow = {} if args.grow_after is None else {"grow_after": args.grow_after}
+    gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers, **grow)
 
     path_steps = 20 if args.quick else PEER_STEPS
     C.log(f"whole path: 1x1 Q4, {PEER_GRAINS}-grain cells, {path_steps} steps, {args.workers} workers")
-    path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers)
+    path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers, **grow)
     path_times = path["step_times"]
     done = path["steps_done"]
     whole = "whole path" if path_steps == PEER_STEPS else f"path to {path_steps / 10:g} %"
@@ -156,15 +162,18 @@ def main(argv=None):
            "path": {"mesh": "1x1", "points": path["points"], "steps": path_steps, "steps_done": done,
                     "stopped": path.get("stopped"), "step_times": path_times,
                     "iterations_per_step": path["iterations_per_step"], "cutbacks": path["cutbacks"],
-                    "followed_steps": path["followed_steps"], "peak_deviator": path["peak_deviator"],
+                    "followed_steps": path["followed_steps"], "regrown_substeps": path.get("regrown_substeps"),
+                    "peak_deviator": path["peak_deviator"],
                     "axial_strain_at_peak": path["axial_strain_at_peak"], "factor": path_factor},
            "extrapolated_step_time_512_whole_path": whole_step, "speedup_whole_path": whole_ratio,
-           "build": build, "started": started}
+           "build": build, "started": started, "grow_after": args.grow_after}
     lines = [f"# FE² benchmark{' (quick)' if args.quick else ''}: the peer's biaxialSmooth size", "",
              f"Started {started}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
              f"GEM build {res['build']}. Smooth platens, σ3 = 0.1 MPa, Δε = 1e-3 per step, one "
              f"{PEER_GRAINS}-grain cell (seed 1) at every point, cells to 1e-8, macro residual 1e-6, "
-             f"{args.workers} worker processes.", "",
+             f"{args.workers} worker processes"
+             + ("." if args.grow_after is None else
+                f"; cut-back sub-steps double again after {args.grow_after} converged ones (`--grow-after`)."), "",
              C.md_table(["quantity", "value"], [
                  ["reduced run", f"{mesh} Q4 = {points} cells, {steps} steps"],
                  ["Newton iterations per step", " ".join(map(str, gem["iterations_per_step"]))],
@@ -181,9 +190,9 @@ def main(argv=None):
                   f"{done} steps done{' (stopped, see below)' if done < path_steps else ''} in "
                   f"{sum(path_times):.0f} s; mean step {sum(path_times) / done:.2f} s, first {steps} "
                   f"{sum(path_times[:steps]) / steps:.2f} s"],
-                 [f"{whole}: Newton iterations, cut-backs, followed steps",
+                 [f"{whole}: Newton iterations, cut-backs, followed steps, regrown sub-steps",
                   f"{sum(path['iterations_per_step'])} ({sum(path['iterations_per_step']) / done:.1f} per step), "
-                  f"{path['cutbacks']}, {path['followed_steps']}"],
+                  f"{path['cutbacks']}, {path['followed_steps']}, {path.get('regrown_substeps', 0)}"],
                  [f"{whole}: slowest steps", ", ".join(f"{k + 1}: {path_times[k]:.1f} s" for k in slow)],
                  ["path factor (mean step over the first steps)", f"{path_factor:.1f}"],
                  [f"extrapolated step over the {whole}, 512 cells", f"{whole_step:.0f} s"],
@@ -223,7 +232,7 @@ def main(argv=None):
                   ]), ""]
     else:
         lines += [f"Peer not measured in this run: {peer.get('skipped')}", ""]
-    name = "bench_fe2_quick" if args.quick else "bench_fe2"
+    name = ("bench_fe2_quick" if args.quick else "bench_fe2") + ("" if args.grow_after is None else f"_grow{args.grow_after}")
     os.makedirs(C.RESULTS, exist_ok=True)
     with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
         f.write("\n".join(lines))

@@ -326,7 +326,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
                 follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
                 collapse_jump=COLLAPSE_JUMP, last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE,
-                **case_kw):
+                grow_after=None, **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
     Parameters
@@ -374,6 +374,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     max_strain_change : float or None
         Largest change of a Gauss point's strain by one Newton correction at the smallest
         sub-step; larger ones are scaled down to it (default 1e-2; None: no limit), counted as ``capped_corrections``.
+    grow_after : int or None
+        Converged sub-steps in a row after which a cut-back sub-step doubles again (default None:
+        never; the validation studies ran without it), counted as ``regrown_substeps``.
 
     Returns
     -------
@@ -425,6 +428,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         config["last_follow_iter"] = last_follow_iter  # likewise
     if max_strain_change != MAX_STRAIN_CHANGE:
         config["max_strain_change"] = max_strain_change  # likewise
+    if grow_after is not None:
+        config["grow_after"] = grow_after  # likewise
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
 
@@ -449,7 +454,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                          accept_tol=accept_tol, follow_tol=follow_tol,
                          last_follow_tol=last_follow_tol, line_search=line_search,
                          collapse_jump=collapse_jump, last_follow_iter=last_follow_iter,
-                         max_strain_change=max_strain_change)
+                         max_strain_change=max_strain_change, grow_after=grow_after)
     if solver is None:
         return None
     rows = curve.rows
@@ -477,6 +482,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "last_followed_steps": solver.last_followed_steps,
         "backtracks": solver.backtracks,
         "capped_corrections": solver.capped_corrections,
+        "regrown_substeps": solver.regrown_substeps,
         # sub-steps followed because a cell collapsed, and the points whose cells did (Solver)
         "collapse_steps": solver.collapse_steps,
         "collapsed_points": sorted({k for r in solver.records for k in r.get("collapsed_points", ())}),

@@ -24,7 +24,7 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
                 config=None, observers=(), tol=1e-6, max_iter=20, max_cutbacks=6, progress=None,
                 comm=None, start_method="fork", accept_tol=None, follow_tol=FOLLOW_TOL,
                 last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH, collapse_jump=COLLAPSE_JUMP,
-                last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE):
+                last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE, grow_after=None):
     """Solve a macro problem with the point laws made by ``factory``.
 
     Parameters
@@ -51,7 +51,7 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
     observers : list or callable
         Output writers, or ``points -> list`` of them (for writers that need the point set).
     tol, max_iter, max_cutbacks, progress, accept_tol, follow_tol, last_follow_tol, line_search, collapse_jump,
-    last_follow_iter, max_strain_change
+    last_follow_iter, max_strain_change, grow_after
         See :class:`~yade_fe2.fe2.model.Solver`.
 
     Returns
@@ -102,7 +102,8 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
                         observers=obs, checkpoint=checkpoint, config=config, progress=progress,
                         accept_tol=accept_tol, follow_tol=follow_tol,
                         last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump,
-                        last_follow_iter=last_follow_iter, max_strain_change=max_strain_change)
+                        last_follow_iter=last_follow_iter, max_strain_change=max_strain_change,
+                        grow_after=grow_after)
         solver.run(resume_from=saved)
         return solver
     finally:

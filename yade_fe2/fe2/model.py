@@ -385,6 +385,16 @@ class Solver:
     Corrections below the limit are untouched, so a run that never reaches it at the smallest
     sub-step runs as before.
 
+    With ``grow_after`` (off by default), a cut-back sub-step doubles again after ``grow_after``
+    converged sub-steps in a row at its size, once its end lies on the coarser size's grid (so
+    increments stay exact binary fractions of a step and a resumed run follows the same path bit
+    for bit), back up to the whole step. Without it, the sub-steps keep the size a step was cut
+    to until that step's end: past the peak one hard instant of a step can cost it 30 sub-steps
+    (on the whole path of ``validation/bench_fe2.py``, a third of its time is in its 6 cut-back
+    steps). Growth changes the path of every step that is cut back (the cells see other
+    increments), so it is off by default: the validation studies ran without it. Regrowths are
+    counted in :attr:`regrown_substeps`.
+
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
     ``accept_tol``, or else the best iterate of the step if its residual is:
@@ -413,6 +423,9 @@ class Solver:
         Maximum Newton iterations per (sub-)step.
     max_cutbacks : int
         Maximum number of halvings of a step.
+    grow_after : int, optional
+        Converged sub-steps in a row after which a cut-back sub-step doubles again (see above;
+        default None: never, the sub-steps keep their size to the step's end). At least 1.
     stagnation : float
         Factor of the stagnation test (see above), in (0, 1].
     accept_tol : float, optional
@@ -450,7 +463,7 @@ class Solver:
                  observers=(), checkpoint=None, config=None, progress=None, stagnation=0.9,
                  accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
                  line_search=LINE_SEARCH, backtrack_growth=BACKTRACK_GROWTH, collapse_jump=COLLAPSE_JUMP,
-                 last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE):
+                 last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE, grow_after=None):
         if not (isinstance(steps, (int, np.integer)) and steps >= 1):
             raise InputError(f"steps must be an integer >= 1, got {steps!r}")
         if not (0 < tol < 1):
@@ -499,6 +512,12 @@ class Solver:
             raise InputError(f"max_strain_change must be a number > 0 or None, got {max_strain_change!r}")
         self.max_strain_change = None if max_strain_change is None else float(max_strain_change)
         self.capped_corrections = 0
+        if grow_after is not None and not (isinstance(grow_after, (int, np.integer)) and grow_after >= 1):
+            raise InputError(f"grow_after must be an integer >= 1 (converged sub-steps in a row before a "
+                             f"cut-back sub-step doubles) or None (never), got {grow_after!r}")
+        self.grow_after = None if grow_after is None else int(grow_after)
+        self.regrown_substeps = 0
+        self._run_at_level = 0   # converged sub-steps in a row at the current cut-back level
         self.model = model
         self.points = points
         self.steps = int(steps)
@@ -546,6 +565,8 @@ class Solver:
             "step_collapsed": sorted(self._step_collapsed),
             "backtracks": self.backtracks,
             "capped_corrections": self.capped_corrections,
+            "regrown_substeps": self.regrown_substeps,
+            "run_at_level": self._run_at_level,
         }
 
     def _restore(self, s):
@@ -559,6 +580,8 @@ class Solver:
         self._step_collapsed = set(s.get("step_collapsed", ()))
         self.backtracks = s.get("backtracks", 0)
         self.capped_corrections = s.get("capped_corrections", 0)
+        self.regrown_substeps = s.get("regrown_substeps", 0)
+        self._run_at_level = s.get("run_at_level", 0)
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
@@ -785,6 +808,7 @@ class Solver:
             except ConvergenceError as exc:
                 self._step_cut += 1
                 self.level += 1
+                self._run_at_level = 0
                 if self.level > self.max_cutbacks:
                     raise ConvergenceError(
                         f"load step {self.step + 1} of {self.steps} failed even after "
@@ -801,10 +825,19 @@ class Solver:
             self._step_iters += its
             self._step_res += res
             self._step_sub += 1
+            if self.grow_after is not None and self.level > 0:
+                self._run_at_level += 1
+                if self._run_at_level >= self.grow_after and self.pos % (2 * inc) == 0:
+                    self.level -= 1
+                    self._run_at_level = 0
+                    self.regrown_substeps += 1
+                    log.info("step %d: %d sub-steps converged in a row; growing back to 1/%d of a step",
+                             self.step + 1, self.grow_after, 2 ** self.level)
             if self.pos < end:
                 self._save_checkpoint()
         self.step += 1
         self.level = 0
+        self._run_at_level = 0
 
     def _record(self):
         m = self.model
