@@ -27,6 +27,7 @@ utils.readParamsFromTable(
     heterogeneous=False,   # a different random cell at every Gauss point
     smooth=False,          # smooth platens instead of rough ones
     workers=1,             # worker processes per job (yade-batch already runs jobs in parallel)
+    growAfter=0,           # double a cut-back sub-step again after this many converged ones (0: off)
     outDir="out/fe2_biaxial",
     noTableOk=True,
 )
@@ -41,7 +42,7 @@ summary = run_biaxial(
     friction_deg=float(table.friction),
     seed=int(table.seed), heterogeneous=bool(table.heterogeneous), smooth=bool(table.smooth),
     mode="processes" if int(table.workers) > 1 else "serial", workers=int(table.workers),
-    resume=True,
+    grow_after=int(table.growAfter) or None, resume=True,
 )
 with open(os.path.join(out, f"summary.{O.tags['d.id']}.json"), "w") as f:  # noqa: F821
     json.dump(dict(summary, params=O.tags["params"]), f, indent=1)  # noqa: F821
