@@ -187,15 +187,19 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   and coordination, and resumed its finished test) and the audit 192 s. Those runs took
   about 6 h of wall time together, so from nothing `report.py --all` takes about 6 h here.
   This file was then regenerated from its results by `report.py` with this summary.
-- **This regeneration.** GEM build 92f401d57f (commit c9539b3) only makes the relaxation's
-  force evaluation cheaper and changes no result. `report.py` reran the cell-level studies on it
-  (2026-12-21 04:30, 194 s with the packings cached), and every figure of sections 1–3 (the 30
-  particle-count curves, the spring and structure tables) is the same as d5cadb574f's to the
-  last digit, wall times aside. The benchmarks of section 4 were rerun on it (04:06–04:17),
-  with the same iteration counts as on d5cadb574f. The other studies of section 4 are those
-  of d5cadb574f; 92f401d57f reproduces them to the last digit where checked (the 200-grain
-  biaxial of bench_cell.py, the three 2 × 4 / 50-grain φ = 15° FE² runs and the three 2 × 4 /
-  100-grain φ = 25° runs, whose cells follow stalled iterates in 7 steps).
+- **This regeneration.** GEM build 6c04c55600 (commit 908a628; before it 92f401d57f, commit
+  c9539b3) changes no result: 92f401d57f made the relaxation's force evaluation cheaper,
+  6c04c55600 the dissipative relaxation's reference and the near list's layout. `report.py`
+  reran the cell-level studies on it (2026-12-21 06:50, 257 s with the packings cached), and
+  every figure of sections 1–3 (the 30 particle-count curves, the spring and structure tables)
+  is the same as d5cadb574f's to the last digit, wall times aside. The benchmarks of section 4
+  were rerun on it (06:28–06:44), with the same iteration counts as on d5cadb574f. The other
+  studies of section 4 are those of d5cadb574f; the later builds reproduce them to the last
+  digit where checked: the 200-grain biaxial of bench_cell.py, the three 2 × 4 / 100-grain
+  φ = 25° FE² runs (whose cells follow stalled iterates in 7 steps) and the whole path of
+  bench_fe2.py (18 cut-backs, 22 followed sub-steps) on 6c04c55600, and the three 2 × 4 /
+  50-grain φ = 15° runs on 92f401d57f. The macro solver's new option `grow_after` (cut-back
+  sub-steps double again) is off by default and in every study.
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
@@ -228,7 +232,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f, the benchmarks
-  on 92f401d57f (the same results); the FE² studies
+  on 6c04c55600 (the same results); the FE² studies
   of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
   sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
   strain change), the mesh studies resumed under session 17's versions of those rules (which act
@@ -296,27 +300,30 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     `--follow-tol 1e-2` run at 0.3 MPa (3 of them come apart), and the heterogeneous 4 × 8 and
     8 × 16 runs.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak: ours is 16.5× faster on 16 cells over 10 steps, one process each
-    (peer_study.py: 12.91 s against 0.78 s per step), and 11.7× on 32 cells over 5 steps, two
-    processes each (bench_fe2.py: 9.08 s against 0.77 s), with its cells in equilibrium to
+    before the peak: ours is 19.1× faster on 16 cells over 10 steps, one process each
+    (peer_study.py: 19.03 s against 1.00 s per step), and 16.6× on 32 cells over 5 steps, two
+    processes each (bench_fe2.py: 14.64 s against 0.88 s), with its cells in equilibrium to
     7e-9 against the peer's 0.14. Extrapolated to the peer's 512 cells, against the peer's step
-    on the same machine (its reduced step × 16): 8.0× over the first 5 steps, but **0.54× over
-    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 14.7× its
-    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 251 s with
-    680 Newton iterations and 18 cut-backs, the same counts as on d5cadb574f, where it took
-    446 s in a slower hour), the peer's does not grow. Goal 20×. On that path the steps with
-    cut-backs are the slowest (steps 82 and 52: 31 and 25 s): once a step is cut, its
+    on the same machine (its reduced step × 16): 9.5× over the first 5 steps, but **0.72× over
+    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 13.3× its
+    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 359 s with
+    680 Newton iterations and 18 cut-backs, the same counts as on d5cadb574f; 251 s at 04:08 on
+    92f401d57f, in a faster hour), the peer's does not grow. Goal 20×. On that path the steps
+    with cut-backs are the slowest (steps 82 and 52: 49 and 28 s): once a step is cut, its
     sub-steps keep that size to its end (29–30 sub-steps of about 2 Newton iterations each);
-    the other steps past the peak take 4–15 iterations and cell solves that relax. Earlier runs
-    of the benchmark on d5cadb574f and the build before gave 14.4–16.2× on the reduced problem
-    and 0.49–0.92× over the whole path against the peer measured then (its reduced step took
-    12.6–24.9 s in different hours).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.5× as long as the DEM curve
+    the other steps past the peak take 4–15 iterations and cell solves that relax. With
+    `grow_after = 2` (off by default; README) the same path, run at the same time as the default
+    one, took 405 s against 460 s, with 564 iterations and 10 cut-backs, on another post-peak
+    path from step 52. Earlier runs of the benchmark gave 11.7–16.2× on the reduced problem and
+    0.49–0.92× over the whole path against the peer measured then (its reduced step took
+    9.1–24.9 s in different hours).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.5× as long as the DEM curve
     of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the
-    peak): 4.5 s against 1.8 s, in a fast hour for both (on d5cadb574f 6.7 s against 3.3 s,
-    2.0×, and 5.6 s against 3.5 s, 1.6×, in other hours). The counts are the same on both
-    builds (2845 iterations, 2651 pseudo-transient, 41111 relaxation steps). GEM takes 0.20 s
-    up to the first peak (2 %, 20 steps) and 4.3 s after it: past the peak every step meets
+    peak): 4.2 s against 2.9 s (4.5 s against 1.8 s, 2.5×, at 04:06 on 92f401d57f; on
+    d5cadb574f 6.7 s against 3.3 s, 2.0×, and 5.6 s against 3.5 s, 1.6×, in other hours). The
+    counts are the same on all three builds (2845 iterations, 2651 pseudo-transient, 41111
+    relaxation steps). GEM takes 0.23 s up to the first peak (2 %, 20 steps) and 3.9 s after
+    it: past the peak every step meets
     rearrangements (481 relaxation steps and 33 pseudo-transient iterations per step on
     average), and the iterations take 57 % of the time. Goal: 10× faster than DEM.
 
