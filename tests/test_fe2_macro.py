@@ -689,9 +689,12 @@ def test_bad_input_other(tmp_path):
         run_biaxial(str(tmp_path), **kw)
     with pytest.raises(InputError, match="other parameters.*sigma3"):
         run_biaxial(str(tmp_path), resume=True, **dict(kw, sigma3=3e5))
+    with pytest.raises(InputError, match="other parameters.*grow_after"):
+        run_biaxial(str(tmp_path), resume=True, grow_after=2, **kw)  # it changes the path
     # the command line reports them as errors, exit code 2
     assert cli.main(["fe2", "biaxial", "--law", "toy", "--mesh", "4by8", "--out", str(tmp_path / "x")]) == 2
     assert cli.main(["fe2", "biaxial", "--law", "toy", "--sigma3", "-1", "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["fe2", "biaxial", "--law", "toy", "--grow-after", "-1", "--out", str(tmp_path / "x")]) == 2
 
 
 def test_point_set_protocol_errors():

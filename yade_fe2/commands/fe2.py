@@ -43,7 +43,7 @@ def add_parser(sub):
     g.add_argument("--max-cutbacks", type=int, default=6, help="halvings of a failing step (default 6)")
     g.add_argument("--grow-after", type=int, default=None,
                    help="double a cut-back sub-step again after this many converged sub-steps in a row (off by "
-                        "default: sub-steps keep the size they were cut to until the step's end; 2 is a usual choice)")
+                        "default, or 0: sub-steps keep the size they were cut to until the step's end; 2 is a usual choice)")
     g.add_argument("--accept-tol", type=float, default=None,
                    help="accept a stalled Newton iterate whose residual is at most this (off by default; "
                         "such steps keep their residual in curve.csv and count as loose_steps)")
@@ -133,7 +133,7 @@ def run(args):
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
             hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,
             max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,
-            accept_tol=args.accept_tol, grow_after=args.grow_after,
+            accept_tol=args.accept_tol, grow_after=args.grow_after or None,
             **({} if args.follow_tol is None else {"follow_tol": args.follow_tol or None}),
             **({} if args.last_follow_tol is None else {"last_follow_tol": args.last_follow_tol or None}),
             line_search=args.line_search,
