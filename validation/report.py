@@ -312,9 +312,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     with cut-backs are the slowest (steps 82 and 52: 49 and 28 s): once a step is cut, its
     sub-steps keep that size to its end (29–30 sub-steps of about 2 Newton iterations each);
     the other steps past the peak take 4–15 iterations and cell solves that relax. With
-    `grow_after = 2` (off by default; README) the same path, run at the same time as the default
-    one, took 405 s against 460 s, with 564 iterations and 10 cut-backs, on another post-peak
-    path from step 52. Earlier runs of the benchmark gave 11.7–16.2× on the reduced problem and
+    `grow_after` (off by default; README) the path takes 14–17 % fewer iterations and half the
+    cut-backs, on another post-peak path from step 52, but no reliable time: steps 52–100 took
+    1.64–2.24 × steps 1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of the benchmark gave 11.7–16.2× on the reduced problem and
     0.49–0.92× over the whole path against the peer measured then (its reduced step took
     9.1–24.9 s in different hours).
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.5× as long as the DEM curve
