@@ -314,9 +314,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     the other steps past the peak take 4–15 iterations and cell solves that relax. With
     `grow_after` (off by default; README) the path takes 14–17 % fewer iterations and half the
     cut-backs, on another post-peak path from step 52, but no reliable time: steps 52–100 took
-    1.64–2.24 × steps 1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of the benchmark gave 11.7–16.2× on the reduced problem and
-    0.49–0.92× over the whole path against the peer measured then (its reduced step took
-    9.1–24.9 s in different hours).
+    1.64–2.24 × steps 1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of
+    the benchmark gave 11.7–16.2× on the reduced problem and 0.49–0.92× over the whole path
+    against the peer measured then (its reduced step took 9.1–24.9 s in different hours).
   - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.5× as long as the DEM curve
     of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the
     peak): 4.2 s against 2.9 s (4.5 s against 1.8 s, 2.5×, at 04:06 on 92f401d57f; on
