@@ -392,8 +392,10 @@ class Solver:
     to until that step's end: past the peak one hard instant of a step can cost it 30 sub-steps
     (on the whole path of ``validation/bench_fe2.py``, a third of its time is in its 6 cut-back
     steps). Growth changes the path of every step that is cut back (the cells see other
-    increments), so it is off by default: the validation studies ran without it. Regrowths are
-    counted in :attr:`regrown_substeps`.
+    increments). On that path it halves the cut-backs and saves 14–17 % of the iterations, but
+    not reliably time (an iteration on a larger sub-step costs more; README), so it is off by
+    default: the validation studies ran without it. Regrowths are counted in
+    :attr:`regrown_substeps`.
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
     divergence or ``max_iter``) is accepted instead of cut back if its residual is at most
