@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(shutil.which("yade-batch") is None,
 
 
 def yade_batch(tmp_path, table, script):
-    """Runs ``yade-batch --job-threads=1 TABLE scripts/SCRIPT`` in ``tmp_path``; returns its output."""
+    """Runs ``yade-batch --job-threads=1 TABLE scripts/SCRIPT`` in ``tmp_path``; fails on a failed job."""
     path = tmp_path / "jobs.table"
     path.write_text(table)
     env = dict(os.environ, OMP_NUM_THREADS="1")
@@ -28,14 +28,13 @@ def yade_batch(tmp_path, table, script):
     logs = "".join(p.read_text() for p in sorted(tmp_path.glob("*.log")))
     # yade-batch exits 0 even when jobs fail: each job's log ends with its status
     assert proc.returncode == 0 and "(FAILED)" not in logs, proc.stdout[-3000:] + proc.stderr[-3000:] + logs[-3000:]
-    return proc.stdout + logs
 
 
 def test_pack_cells_batch_writes_a_cell_a_scene_and_its_structure(tmp_path):
-    cells = tmp_path / "cells"  # table values are Python expressions: strings are quoted
-    yade_batch(tmp_path, f"description n seed out_dir\nn30s1 30 1 '{cells}'\nn30s2 30 2 '{cells}'\n",
+    out = tmp_path / "cells"  # table values are Python expressions: strings are quoted
+    yade_batch(tmp_path, f"description n seed out_dir\nn30s1 30 1 '{out}'\nn30s2 30 2 '{out}'\n",
                "pack_cells.py")
-    cells = sorted(glob.glob(str(cells / "*.npz")))
+    cells = sorted(glob.glob(str(out / "*.npz")))
     assert len(cells) == 2
     for path in cells:
         cell = Cell.load(path)
