@@ -129,3 +129,21 @@ def test_cells_lose_ellipticity_near_the_peak_at_a_granular_band_angle(tmp_path)
         assert 0.005 < r["lost_strain"] <= r["peak_strain"] + 0.005 and r["lost_ratio"] > 0.85 * r["peak_ratio"], r
         assert r["roscoe"] - 5 <= r["band_angle"] <= r["coulomb"] + 5, r
         assert r["roscoe"] < r["coulomb"]
+
+
+def test_fe2_trial_profile_classes_every_cell_trial(tmp_path):
+    """The FE² trial profile (1x1 mesh of 50-grain cells, 2 steps) times and classes every cell
+    trial: one first trial per point and step, a repeated trial per further macro iteration, and
+    the classes' times add up to the cell time."""
+    import fe2_trial_profile as prof
+
+    res = prof.main(["--mesh", "1x1", "--steps", "2", "--grains", "50", "--results", str(tmp_path)])
+    points, kinds = res["points"], res["by_kind"]
+    assert points == 4 and res["failed"] == 0
+    assert kinds["first"]["trials"] == points * res["steps"]
+    repeated = kinds["large correction"]["trials"] + kinds["small correction"]["trials"]
+    assert repeated == points * (sum(res["macro_iterations"]) - res["steps"])
+    assert sum(k["ms_total"] for k in kinds.values() if k["trials"]) == pytest.approx(1e3 * res["cell_time"])
+    assert sum(p["trials"] for p in res["per_step"]) == len(prof.TRIALS)
+    assert 0 < res["cell_time"] < sum(res["step_times"])
+    assert os.path.exists(tmp_path / "fe2_trial_profile.md")

@@ -7,7 +7,7 @@ Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
-bench_cell.py, bench_fe2.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
+bench_cell.py, bench_fe2.py, fe2_trial_profile.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
 specimen_dem_study.py: :data:`EXISTING`) are included
 by reference; ``--all`` reruns them first (hours). ``--quick --all`` reruns every one of them in
 its own ``--quick`` mode instead (:data:`QUICK`), so that one command regenerates a quick report of
@@ -337,6 +337,7 @@ EXISTING = (
     ("bench_cell.py", ("bench_cell.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
     ("bench_fe2.py", ("bench_fe2.md",)),
+    ("fe2_trial_profile.py", ("fe2_trial_profile.md",)),
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --follow-tol 1e-2", ("fe2_biaxial_4x8_200g_phi25_follow0.01", "table.md")),
@@ -359,6 +360,7 @@ QUICK = (
     ("localization_study.py --quick", ("localization_quick", "table.md")),
     ("bench_cell.py --quick", ("bench_cell_quick.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
+    ("fe2_trial_profile.py --quick", ("fe2_trial_profile_quick.md",)),
     ("peer_study.py --quick", ("peer_study_quick.md",)),
     ("fe2_biaxial_study.py --quick", ("fe2_biaxial_quick_phi25", "table.md")),
     ("mesh_study.py --quick", ("mesh_study_quick", "table.md")),

@@ -1,0 +1,204 @@
+"""Where the cell time of an FE² step goes: every cell trial of bench_fe2.py's reduced problem.
+
+    /usr/bin/python3 validation/fe2_trial_profile.py [--quick] [--mesh 2x4] [--steps 5] [--grains 400]
+
+The reduced problem of ``bench_fe2.py`` (smooth platens, σ3 = 0.1 MPa, Δε = 1e-3 per step, one
+400-grain cell, seed 1, at every point, cells to 1e-8, macro residual 1e-6), run in one process so
+that every cell trial is timed where it runs. Each macro Newton iteration solves every cell from
+its committed state (a *trial*); a point's trials within a step are classed by how far the
+strain increment moved from the trial before:
+
+- ``first``: the step's first trial (the macro tangent predictor), which starts from the cell's
+  committed ``dU/dE`` times the increment (also a later one whose increment moved by more than
+  half its norm, which the core starts afresh likewise);
+- ``large correction``: a repeated trial whose increment moved by more than ``--split`` (2 %) of
+  its norm, which starts from the trial before (``SolverOptions.predictor``);
+- ``small correction``: one that moved by at most that (Newton's last corrections).
+
+Per class and per step: trials, wall time, Newton and pseudo-transient iterations, relaxation
+steps, reused-factorization iterations. The ``--split`` default sits in the gap of the
+corrections seen on this problem (0.03–0.3 % and 4–11 % of the increment, one class each).
+Writes ``validation/results/fe2_trial_profile[_quick].md`` / ``.json``.
+"""
+import argparse
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+
+from yade_fe2.errors import ConvergenceError  # noqa: E402
+from yade_fe2.fe2.biaxial import GemFactory  # noqa: E402
+from yade_fe2.gem_law import GemLaw  # noqa: E402
+
+KINDS = ("first", "large correction", "small correction")
+#: Every cell trial of the run, in order (a dict each; see TimedLaw.trial).
+TRIALS = []
+
+
+class TimedLaw(GemLaw):
+    """A GEM point law that records every trial: its wall time, its class and its counts."""
+
+    split = 0.02
+
+    def trial(self, dstrain):
+        de = np.asarray(dstrain, float).reshape(3)
+        if not np.any(de):  # the initial state's stress and tangent, not a step's solve
+            return super().trial(de)
+        prev = self.__dict__.get("_prev")
+        moved = None if prev is None else float(np.linalg.norm(de - prev) / np.linalg.norm(de))
+        if moved is None or moved > 0.5:  # as the core decides (gem.SolverOptions.predictor)
+            kind = KINDS[0]
+        else:
+            kind = KINDS[1] if moved > self.split else KINDS[2]
+        t0 = time.perf_counter()
+        try:
+            out = super().trial(de)
+        except ConvergenceError:
+            TRIALS.append({"point": self.point, "substep": self.substep, "kind": "failed", "moved": moved,
+                           "ms": 1e3 * (time.perf_counter() - t0)})
+            raise
+        r = self.last
+        self._prev = de
+        TRIALS.append({"point": self.point, "substep": self.substep, "kind": kind, "moved": moved,
+                       "ms": 1e3 * (time.perf_counter() - t0), "iterations": r.iterations,
+                       "reused": r.reused_iterations, "damped": r.damped_iterations,
+                       "relaxation": r.relaxation_steps, "substeps": r.substeps})
+        return out
+
+    def commit(self):
+        super().commit()
+        self._prev = None
+        self.substep += 1
+
+
+@dataclass
+class TimedFactory(GemFactory):
+    """:class:`GemFactory` whose laws are :class:`TimedLaw`."""
+
+    def __call__(self, point):
+        law = super().__call__(point)
+        law.__class__ = TimedLaw
+        law.point, law.substep, law._prev = int(point), 1, None
+        return law
+
+
+def summary(trials):
+    """Counts and means of a list of trial records."""
+    n = len(trials)
+    if n == 0:
+        return {"trials": 0}
+    mean = lambda key: float(np.mean([t[key] for t in trials]))  # noqa: E731
+    return {"trials": n, "ms_total": float(sum(t["ms"] for t in trials)), "ms_mean": mean("ms"),
+            "ms_median": float(np.median([t["ms"] for t in trials])), "iterations": mean("iterations"),
+            "damped": mean("damped"), "relaxation": mean("relaxation"), "reused": mean("reused")}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="1x2 mesh, 3 steps (bench_fe2.py --quick's problem)")
+    ap.add_argument("--mesh", help="reduced mesh (default 2x4, quick 1x2)")
+    ap.add_argument("--steps", type=int, help="load steps of 1e-3 (default 5, quick 3)")
+    ap.add_argument("--grains", type=int, default=400, help="grains per cell (default 400, the peer's)")
+    ap.add_argument("--results", help="folder of the results (default validation/results)")
+    ap.add_argument("--split", type=float, default=0.02,
+                    help="relative change of a repeated trial's increment above which it is a large correction")
+    args = ap.parse_args(argv)
+    mesh = args.mesh or ("1x2" if args.quick else "2x4")
+    steps = args.steps or (3 if args.quick else 5)
+    if steps < 1 or args.grains < 2 or not 0 < args.split < 1:
+        ap.error("--steps must be >= 1, --grains >= 2 and --split in (0, 1)")
+    TimedLaw.split = args.split
+    from yade_fe2.curves import read_curve
+    from yade_fe2.fe2 import run_biaxial
+
+    out = os.path.join(C.WORK, "fe2_trial_profile", f"{mesh}_{steps}_{args.grains}")
+    if os.path.isdir(out):
+        shutil.rmtree(out)
+    build, started, load = C.solver_key(), time.strftime("%Y-%m-%d %H:%M"), os.getloadavg()[0]
+    C.log(f"FE² trial profile: {mesh} Q4, {args.grains}-grain cells, {steps} steps, one process")
+    TRIALS.clear()
+    t0 = time.perf_counter()
+    run_biaxial(out, law="gem", factory=TimedFactory(1e5, grains=args.grains, seed=1), sigma3=1e5,
+                axial_strain=1e-3 * steps, steps=steps, mesh=mesh, element="q4", smooth=True, tol=1e-6,
+                mode="serial", workers=1, vtk=False, hdf5=False, plots=False, save_cells="none")
+    total = time.perf_counter() - t0
+    curve = read_curve(os.path.join(out, "curve.csv"))
+    wall = curve["wall_time"]
+    step_times = [float(b - a) for a, b in zip(wall[:-1], wall[1:])]
+    iterations = [int(i) for i in curve["iterations"][1:]]
+
+    # step 1 starts from the isotropic state; the later steps before the peak are alike
+    later = [t for t in TRIALS if t["substep"] > 1]
+    by_kind = {k: summary([t for t in TRIALS if t["kind"] == k]) for k in KINDS}
+    later_kind = {k: summary([t for t in later if t["kind"] == k]) for k in KINDS}
+    cell_ms = sum(t["ms"] for t in TRIALS)
+    later_ms = sum(t["ms"] for t in later)
+    per_step = []
+    for s in range(1, steps + 1):
+        ts = [t for t in TRIALS if t["substep"] == s]
+        per_step.append({"substep": s, "trials": len(ts), "ms": float(sum(t["ms"] for t in ts)),
+                         **{k: float(sum(t["ms"] for t in ts if t["kind"] == k)) for k in KINDS}})
+    moved = sorted(t["moved"] for t in TRIALS if t["moved"] is not None)
+    points = len({t["point"] for t in TRIALS})
+    res = {"mesh": mesh, "points": points, "grains": args.grains, "steps": steps, "split": args.split, "build": build,
+           "started": started, "load_average": load, "run_time": total, "step_times": step_times,
+           "macro_iterations": iterations, "cell_time": cell_ms / 1e3, "by_kind": by_kind,
+           "after_step_1": later_kind, "per_step": per_step,
+           "moved_quantiles": {q: float(np.quantile(moved, q)) for q in (0.1, 0.25, 0.5, 0.75, 0.9)} if moved else {},
+           "failed": sum(t["kind"] == "failed" for t in TRIALS)}
+
+    def kind_rows(table, ms_all):
+        rows = []
+        for k in KINDS:
+            s = table[k]
+            if not s["trials"]:
+                rows.append([k, "0", "", "", "", "", "", "", ""])
+                continue
+            rows.append([k, str(s["trials"]), f"{s['ms_mean']:.1f}", f"{s['ms_median']:.1f}",
+                         f"{s['iterations']:.2f}", f"{s['damped']:.2f}", f"{s['relaxation']:.0f}",
+                         f"{s['reused']:.2f}", f"{100 * s['ms_total'] / ms_all:.0f} %"])
+        return rows
+
+    header = ["trial", "trials", "mean [ms]", "median [ms]", "Newton + PTC iterations", "of which PTC",
+              "relaxation steps", "reused-factorization iterations", "share of the cell time"]
+    lines = [f"# FE² cell trials{' (quick)' if args.quick else ''}: where a step's cell time goes", "",
+             f"Started {started}; one process (load average {load:.1f} at the start, 2 cores); GEM build "
+             f"{build}. bench_fe2.py's reduced problem: {mesh} Q4 = {points} cells of {args.grains} grains (seed 1), "
+             f"smooth platens, σ3 = 0.1 MPa, {steps} steps of Δε = 1e-3, cells to 1e-8, macro residual 1e-6. "
+             f"A repeated trial is a large correction where its increment moved by more than "
+             f"{100 * args.split:g} % of its norm from the trial before.", "",
+             C.md_table(["quantity", "value"], [
+                 ["run (set-up included)", f"{total:.1f} s"],
+                 ["cell trials, wall time in them", f"{len(TRIALS)}, {cell_ms / 1e3:.1f} s "
+                  f"({100 * cell_ms / 1e3 / max(sum(step_times), 1e-300):.0f} % of the steps' {sum(step_times):.1f} s)"],
+                 ["macro Newton iterations per step", " ".join(map(str, iterations))],
+                 ["step wall times [s]", " ".join(f"{x:.2f}" for x in step_times)],
+                 ["relative move of repeated trials' increments: 10 / 25 / 50 / 75 / 90 %",
+                  " / ".join(f"{100 * v:.3g} %" for v in res["moved_quantiles"].values())],
+                 ["failed trials (the macro step was cut)", str(res["failed"])],
+             ]), "",
+             f"## Steps 2–{steps} (step 1 starts from the isotropic state)", "",
+             C.md_table(header, kind_rows(later_kind, max(later_ms, 1e-300))) if later else "(one step only)", "",
+             "## All steps", "", C.md_table(header, kind_rows(by_kind, max(cell_ms, 1e-300))), "",
+             "## Per step: cell time by class [s]", "",
+             C.md_table(["step", "trials", "cells", *KINDS],
+                        [[str(p["substep"]), str(p["trials"]), f"{p['ms'] / 1e3:.2f}",
+                          *(f"{p[k] / 1e3:.2f}" for k in KINDS)] for p in per_step]), ""]
+    name = "fe2_trial_profile_quick" if args.quick else "fe2_trial_profile"
+    results = args.results or C.RESULTS
+    os.makedirs(results, exist_ok=True)
+    with open(os.path.join(results, name + ".md"), "w") as f:
+        f.write("\n".join(lines))
+    C.write_json(res, os.path.join(results, name + ".json"))
+    print("\n".join(lines))
+    return res
+
+
+if __name__ == "__main__":
+    main()
