@@ -16,8 +16,8 @@ strain increment moved from the trial before:
 - ``small correction``: one that moved by at most that (Newton's last corrections).
 
 Per class and per step: trials, wall time, Newton and pseudo-transient iterations, relaxation
-steps, reused-factorization iterations. The ``--split`` default sits in the gap of the
-corrections seen on this problem (0.03–0.3 % and 4–11 % of the increment, one class each).
+steps, reused-factorization iterations. The ``--split`` default sits in the gap between the
+two sizes of correction seen on this problem (the table's "increment moved by" column).
 Writes ``validation/results/fe2_trial_profile[_quick].md`` / ``.json``.
 """
 import argparse
@@ -94,7 +94,9 @@ def summary(trials):
     if n == 0:
         return {"trials": 0}
     mean = lambda key: float(np.mean([t[key] for t in trials]))  # noqa: E731
-    return {"trials": n, "ms_total": float(sum(t["ms"] for t in trials)), "ms_mean": mean("ms"),
+    moved = [t["moved"] for t in trials if t["moved"] is not None]
+    return {"trials": n, "moved_min": min(moved, default=None), "moved_max": max(moved, default=None),
+            "ms_total": float(sum(t["ms"] for t in trials)), "ms_mean": mean("ms"),
             "ms_median": float(np.median([t["ms"] for t in trials])), "iterations": mean("iterations"),
             "damped": mean("damped"), "relaxation": mean("relaxation"), "reused": mean("reused")}
 
@@ -158,14 +160,16 @@ def main(argv=None):
         for k in KINDS:
             s = table[k]
             if not s["trials"]:
-                rows.append([k, "0", "", "", "", "", "", "", ""])
+                rows.append([k, "0", "", "", "", "", "", "", "", ""])
                 continue
-            rows.append([k, str(s["trials"]), f"{s['ms_mean']:.1f}", f"{s['ms_median']:.1f}",
+            moved = ("" if s["moved_min"] is None else
+                     f"{100 * s['moved_min']:.2g}–{100 * s['moved_max']:.2g} %")
+            rows.append([k, str(s["trials"]), moved, f"{s['ms_mean']:.1f}", f"{s['ms_median']:.1f}",
                          f"{s['iterations']:.2f}", f"{s['damped']:.2f}", f"{s['relaxation']:.0f}",
                          f"{s['reused']:.2f}", f"{100 * s['ms_total'] / ms_all:.0f} %"])
         return rows
 
-    header = ["trial", "trials", "mean [ms]", "median [ms]", "Newton + PTC iterations", "of which PTC",
+    header = ["trial", "trials", "increment moved by", "mean [ms]", "median [ms]", "Newton + PTC iterations", "of which PTC",
               "relaxation steps", "reused-factorization iterations", "share of the cell time"]
     lines = [f"# FE² cell trials{' (quick)' if args.quick else ''}: where a step's cell time goes", "",
              f"Started {started}; one process (load average {load:.1f} at the start, 2 cores); GEM build "
