@@ -135,14 +135,16 @@ def main(argv=None):
     step_times = [float(b - a) for a, b in zip(wall[:-1], wall[1:])]
     iterations = [int(i) for i in curve["iterations"][1:]]
 
-    # step 1 starts from the isotropic state; the later steps before the peak are alike
+    # sub-steps: commits of a point, one per load step unless a step was cut back; the first
+    # starts from the isotropic state, the later ones before the peak are alike
+    substeps = sorted({t["substep"] for t in TRIALS})
     later = [t for t in TRIALS if t["substep"] > 1]
     by_kind = {k: summary([t for t in TRIALS if t["kind"] == k]) for k in KINDS}
     later_kind = {k: summary([t for t in later if t["kind"] == k]) for k in KINDS}
     cell_ms = sum(t["ms"] for t in TRIALS)
     later_ms = sum(t["ms"] for t in later)
     per_step = []
-    for s in range(1, steps + 1):
+    for s in substeps:
         ts = [t for t in TRIALS if t["substep"] == s]
         per_step.append({"substep": s, "trials": len(ts), "ms": float(sum(t["ms"] for t in ts)),
                          **{k: float(sum(t["ms"] for t in ts if t["kind"] == k)) for k in KINDS}})
@@ -187,11 +189,12 @@ def main(argv=None):
                   " / ".join(f"{100 * v:.3g} %" for v in res["moved_quantiles"].values())],
                  ["failed trials (the macro step was cut)", str(res["failed"])],
              ]), "",
-             f"## Steps 2–{steps} (step 1 starts from the isotropic state)", "",
+             f"## Sub-steps 2–{substeps[-1]} (the first starts from the isotropic state; a sub-step is a load "
+             "step unless one was cut back)", "",
              C.md_table(header, kind_rows(later_kind, max(later_ms, 1e-300))) if later else "(one step only)", "",
              "## All steps", "", C.md_table(header, kind_rows(by_kind, max(cell_ms, 1e-300))), "",
-             "## Per step: cell time by class [s]", "",
-             C.md_table(["step", "trials", "cells", *KINDS],
+             "## Per sub-step: cell time by class [s]", "",
+             C.md_table(["sub-step", "trials", "cells", *KINDS],
                         [[str(p["substep"]), str(p["trials"]), f"{p['ms'] / 1e3:.2f}",
                           *(f"{p[k] / 1e3:.2f}" for k in KINDS)] for p in per_step]), ""]
     name = "fe2_trial_profile_quick" if args.quick else "fe2_trial_profile"
