@@ -393,8 +393,9 @@ class Solver:
     (on the whole path of ``validation/bench_fe2.py``, a third of its time is in its 6 cut-back
     steps). Growth changes the path of every step that is cut back (the cells see other
     increments). On that path it halves the cut-backs and saves 14–17 % of the iterations, but
-    not reliably time (an iteration on a larger sub-step costs more; README), so it is off by
-    default: the validation studies ran without it. Regrowths are counted in
+    not reliably time (an iteration on a larger sub-step costs more; with cells of seeds 1–3,
+    where it changed the path it saved 20 % and 5 %, while other settings than 2 moved it by
+    −18 % to +12 %; README), so it is off by default: the validation studies ran without it. Regrowths are counted in
     :attr:`regrown_substeps`.
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
