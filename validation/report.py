@@ -7,8 +7,8 @@ Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
-bench_cell.py, bench_fe2.py, fe2_trial_profile.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
-specimen_dem_study.py: :data:`EXISTING`) are included
+bench_cell.py, bench_fe2.py, fe2_trial_profile.py, grow_after_study.py, peer_study.py,
+fe2_biaxial_study.py, mesh_study.py, specimen_dem_study.py: :data:`EXISTING`) are included
 by reference; ``--all`` reruns them first (hours). ``--quick --all`` reruns every one of them in
 its own ``--quick`` mode instead (:data:`QUICK`), so that one command regenerates a quick report of
 everything.
@@ -338,6 +338,7 @@ EXISTING = (
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
     ("bench_fe2.py", ("bench_fe2.md",)),
     ("fe2_trial_profile.py", ("fe2_trial_profile.md",)),
+    ("grow_after_study.py", ("grow_after_study.md",)),
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20 --follow-tol 1e-2", ("fe2_biaxial_4x8_200g_phi25_follow0.01", "table.md")),
@@ -361,6 +362,7 @@ QUICK = (
     ("bench_cell.py --quick", ("bench_cell_quick.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
     ("fe2_trial_profile.py --quick", ("fe2_trial_profile_quick.md",)),
+    ("grow_after_study.py --quick", ("grow_after_study_quick.md",)),
     ("peer_study.py --quick", ("peer_study_quick.md",)),
     ("fe2_biaxial_study.py --quick", ("fe2_biaxial_quick_phi25", "table.md")),
     ("mesh_study.py --quick", ("mesh_study_quick", "table.md")),

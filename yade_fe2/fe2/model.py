@@ -394,8 +394,9 @@ class Solver:
     steps). Growth changes the path of every step that is cut back (the cells see other
     increments). On that path it halves the cut-backs and saves 14–17 % of the iterations, but
     not reliably time (an iteration on a larger sub-step costs more; with cells of seeds 1–3,
-    where it changed the path it saved 20 % and 5 %, while other settings than 2 moved it by
-    −18 % to +12 %; README), so it is off by default: the validation studies ran without it. Regrowths are counted in
+    ``validation/grow_after_study.py``, its time moved by −13 % and +16 % where it changed the
+    path, within the spread of one measurement against another; README), so it is off by
+    default: the validation studies ran without it. Regrowths are counted in
     :attr:`regrown_substeps`.
 
     With ``accept_tol`` (off by default), an iterate at which Newton stalls (stagnation,
