@@ -241,6 +241,17 @@ def finish_study(result, path, md, script, argv, t0):
     return result
 
 
+def write_results(name, lines, result, results=None):
+    """Write a benchmark's report lines to ``<results>/<name>.md`` and its ``result`` to
+    ``.json`` (``results``: default :data:`RESULTS`), and print the report."""
+    results = results or RESULTS
+    os.makedirs(results, exist_ok=True)
+    with open(os.path.join(results, name + ".md"), "w") as f:
+        f.write("\n".join(lines))
+    write_json(result, os.path.join(results, name + ".json"))
+    print("\n".join(lines))
+
+
 def parse_ints(text):
     return tuple(int(x) for x in str(text).split(",") if x.strip())
 

@@ -197,13 +197,7 @@ def main(argv=None):
              C.md_table(["sub-step", "trials", "cells", *KINDS],
                         [[str(p["substep"]), str(p["trials"]), f"{p['ms'] / 1e3:.2f}",
                           *(f"{p[k] / 1e3:.2f}" for k in KINDS)] for p in per_step]), ""]
-    name = "fe2_trial_profile_quick" if args.quick else "fe2_trial_profile"
-    results = args.results or C.RESULTS
-    os.makedirs(results, exist_ok=True)
-    with open(os.path.join(results, name + ".md"), "w") as f:
-        f.write("\n".join(lines))
-    C.write_json(res, os.path.join(results, name + ".json"))
-    print("\n".join(lines))
+    C.write_results("fe2_trial_profile_quick" if args.quick else "fe2_trial_profile", lines, res, args.results)
     return res
 
 

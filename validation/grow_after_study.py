@@ -109,13 +109,7 @@ def main(argv=None):
               if changes else "The paths never part: grow_after changed nothing here."),
              "", "Builds: " + "; ".join(f"seed {r['seed']}: {r['builds_off']} / {r['builds_on']}" for r in res["runs"]),
              "", f"This invocation: {time.perf_counter() - t0:.0f} s (finished runs are reused).", ""]
-    name = "grow_after_study_quick" if args.quick else "grow_after_study"
-    results = args.results or C.RESULTS
-    os.makedirs(results, exist_ok=True)
-    with open(os.path.join(results, name + ".md"), "w") as f:
-        f.write("\n".join(lines))
-    C.write_json(res, os.path.join(results, name + ".json"))
-    print("\n".join(lines))
+    C.write_results("grow_after_study_quick" if args.quick else "grow_after_study", lines, res, args.results)
     return res
 
 
