@@ -53,25 +53,32 @@ PEER_STEP_TIME = 92.0  # s per load step, biaxialSmooth on 2 processes here (pee
 PEER_POINTS, PEER_GRAINS, PEER_STEPS = 512, 400, 100
 
 
-def run(out, law, mesh, steps, grains, workers, smooth=True, **kw):
-    """One smooth-platen biaxial run (``kw``: more options of ``run_biaxial``); a run that stops
+#: The benchmark's problem beside mesh, steps and cells (``run_biaxial`` options), also for the
+#: studies that rerun its paths.
+PROBLEM = dict(sigma3=1e5, element="q4", smooth=True, tol=1e-6, vtk=False, hdf5=False, plots=False,
+               save_cells="none")
+
+
+def run(out, law, mesh, steps, grains, workers, factory=None, **kw):
+    """One run of the benchmark's problem (``kw``: more options of ``run_biaxial``, or others than
+    :data:`PROBLEM`'s); GEM cells of seed 1 unless ``factory`` is given. A run that stops
     (ConvergenceError) is returned with the steps it did and the reason (``stopped``)."""
     from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
 
     if os.path.isdir(out):
         shutil.rmtree(out)
-    factory = GemFactory(1e5, grains=grains, seed=1) if law == "gem" else None
+    if factory is None and law == "gem":
+        factory = GemFactory(PROBLEM["sigma3"], grains=grains, seed=1)
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.fe2.checkpoint import load_checkpoint
 
     t0 = time.perf_counter()
     try:
-        summary = run_biaxial(out, law=law, factory=factory, sigma3=1e5, axial_strain=1e-3 * steps,
-                              steps=steps, mesh=mesh, element="q4", smooth=smooth, tol=1e-6,
+        summary = run_biaxial(out, law=law, factory=factory, axial_strain=1e-3 * steps, steps=steps, mesh=mesh,
                               mode="processes" if workers > 1 else "serial", workers=workers,
-                              vtk=False, hdf5=False, plots=False, save_cells="none", **kw)
+                              **dict(PROBLEM, **kw))
     except ConvergenceError as exc:  # a result of the benchmark: reported with the steps done
         C.log(f"  stopped: {exc}")
         saved = load_checkpoint(os.path.join(out, "checkpoint.pkl"))
@@ -233,11 +240,7 @@ def main(argv=None):
     else:
         lines += [f"Peer not measured in this run: {peer.get('skipped')}", ""]
     name = ("bench_fe2_quick" if args.quick else "bench_fe2") + ("" if args.grow_after is None else f"_grow{args.grow_after}")
-    os.makedirs(C.RESULTS, exist_ok=True)
-    with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
-        f.write("\n".join(lines))
-    C.write_json(res, os.path.join(C.RESULTS, name + ".json"))
-    print("\n".join(lines))
+    C.write_results(name, lines, res)
 
 
 if __name__ == "__main__":

@@ -22,15 +22,14 @@ Writes ``validation/results/fe2_trial_profile[_quick].md`` / ``.json``.
 """
 import argparse
 import os
-import shutil
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
+import bench_fe2  # noqa: E402
 
 from yade_fe2.errors import ConvergenceError  # noqa: E402
 from yade_fe2.fe2.biaxial import GemFactory  # noqa: E402
@@ -77,7 +76,6 @@ class TimedLaw(GemLaw):
         self.substep += 1
 
 
-@dataclass
 class TimedFactory(GemFactory):
     """:class:`GemFactory` whose laws are :class:`TimedLaw`."""
 
@@ -116,24 +114,13 @@ def main(argv=None):
     if steps < 1 or args.grains < 2 or not 0 < args.split < 1:
         ap.error("--steps must be >= 1, --grains >= 2 and --split in (0, 1)")
     TimedLaw.split = args.split
-    from yade_fe2.curves import read_curve
-    from yade_fe2.fe2 import run_biaxial
-
     out = os.path.join(C.WORK, "fe2_trial_profile", f"{mesh}_{steps}_{args.grains}")
-    if os.path.isdir(out):
-        shutil.rmtree(out)
     build, started, load = C.solver_key(), time.strftime("%Y-%m-%d %H:%M"), os.getloadavg()[0]
     C.log(f"FE² trial profile: {mesh} Q4, {args.grains}-grain cells, {steps} steps, one process")
     TRIALS.clear()
-    t0 = time.perf_counter()
-    run_biaxial(out, law="gem", factory=TimedFactory(1e5, grains=args.grains, seed=1), sigma3=1e5,
-                axial_strain=1e-3 * steps, steps=steps, mesh=mesh, element="q4", smooth=True, tol=1e-6,
-                mode="serial", workers=1, vtk=False, hdf5=False, plots=False, save_cells="none")
-    total = time.perf_counter() - t0
-    curve = read_curve(os.path.join(out, "curve.csv"))
-    wall = curve["wall_time"]
-    step_times = [float(b - a) for a, b in zip(wall[:-1], wall[1:])]
-    iterations = [int(i) for i in curve["iterations"][1:]]
+    run = bench_fe2.run(out, "gem", mesh, steps, args.grains, 1,
+                        factory=TimedFactory(bench_fe2.PROBLEM["sigma3"], grains=args.grains, seed=1))
+    total, step_times, iterations = run["total_time"], run["step_times"], run["iterations_per_step"]
 
     # sub-steps: commits of a point, one per load step unless a step was cut back; the first
     # starts from the isotropic state, the later ones before the peak are alike
@@ -155,7 +142,7 @@ def main(argv=None):
            "macro_iterations": iterations, "cell_time": cell_ms / 1e3, "by_kind": by_kind,
            "after_step_1": later_kind, "per_step": per_step,
            "moved_quantiles": {q: float(np.quantile(moved, q)) for q in (0.1, 0.25, 0.5, 0.75, 0.9)} if moved else {},
-           "failed": sum(t["kind"] == "failed" for t in TRIALS)}
+           "failed": sum(t["kind"] == "failed" for t in TRIALS), "stopped": run.get("stopped")}
 
     def kind_rows(table, ms_all):
         rows = []
@@ -188,6 +175,7 @@ def main(argv=None):
                  ["relative move of repeated trials' increments: 10 / 25 / 50 / 75 / 90 %",
                   " / ".join(f"{100 * v:.3g} %" for v in res["moved_quantiles"].values())],
                  ["failed trials (the macro step was cut)", str(res["failed"])],
+                 *([["the run stopped", res["stopped"]]] if res["stopped"] else []),
              ]), "",
              f"## Sub-steps 2–{substeps[-1]} (the first starts from the isotropic state; a sub-step is a load "
              "step unless one was cut back)", "",

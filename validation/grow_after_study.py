@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
+import bench_fe2  # noqa: E402
 
 
 def run(seed, grow, steps, workers):
@@ -31,10 +32,10 @@ def run(seed, grow, steps, workers):
     out = os.path.join(C.WORK, "grow_after_study", f"s{seed}_{steps}_" + ("off" if grow is None else f"g{grow}"))
     C.log(f"seed {seed}, grow_after {grow}: {out}")
     kw = {} if grow is None else {"grow_after": grow}
-    curve, failure = C.fe2_biaxial_run(out, GemFactory(1e5, grains=400, seed=seed), law="gem", sigma3=1e5,
-                                       axial_strain=1e-3 * steps, steps=steps, mesh="1x1", element="q4",
-                                       smooth=True, tol=1e-6, mode="processes", workers=workers, vtk=False,
-                                       hdf5=False, plots=False, save_cells="none", **kw)
+    factory = GemFactory(bench_fe2.PROBLEM["sigma3"], grains=bench_fe2.PEER_GRAINS, seed=seed)
+    curve, failure = C.fe2_biaxial_run(out, factory, law="gem", axial_strain=1e-3 * steps, steps=steps, mesh="1x1",
+                                       mode="processes", workers=workers,
+                                       **bench_fe2.PROBLEM, **kw)
     solver = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
     return {"out": out, "curve": curve, "failure": failure,
             "iterations": int(np.sum(curve["iterations"][1:])),
