@@ -85,7 +85,9 @@ void bind_gem(py::module_& m) {
         .def_readwrite("path_steps", &gem::SolveOptions::path_steps)
         .def_readwrite("predictor", &gem::SolveOptions::predictor)
         .def_readwrite("reuse_iter", &gem::SolveOptions::reuse_iter)
-        .def_readwrite("relax_first", &gem::SolveOptions::relax_first);
+        .def_readwrite("relax_first", &gem::SolveOptions::relax_first)
+        .def_readwrite("restart_first", &gem::SolveOptions::restart_first)
+        .def_readwrite("path_first", &gem::SolveOptions::path_first);
 
     py::class_<gem::SolveReport>(m, "SolveReport")
         .def_readonly("converged", &gem::SolveReport::converged)

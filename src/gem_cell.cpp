@@ -802,7 +802,11 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     // had to relax: the relaxation restarts from that start, so a failed Newton attempt costs
     // factorizations and changes nothing).
     const bool skip_newton = !repeated && opts.relax_first && relax_first_ && opts.relax_steps > 0;
-    bool ok = (reuse && reused()) || (!skip_newton && newton(std::min(opts.max_iter, opts.newton_iter)));
+    // A repeated trial whose predecessor settled only on the dissipative path starts there
+    // (opts.path_first): a nearby increment from a nearby start collapses alike.
+    const bool path_start = repeated && opts.path_first && trial_dissipative_ && opts.path_steps > 0;
+    bool ok = (reuse && reused()) ||
+              (!skip_newton && !path_start && newton(std::min(opts.max_iter, opts.newton_iter)));
     if (!ok) {
         // The relaxation and the continuation start again from Newton's starting point (the
         // predicted fluctuation, or the committed state): the damped path from there, not
@@ -824,30 +828,42 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
             measure();
             if (!rep.needs_refresh) ok = newton(limit);
         };
-        if (opts.relax_steps > 0)
-            relax_then_newton(opts.relax_steps, opts.relax_tol, false,
-                              std::min(opts.max_iter, rep.iterations + opts.newton_iter));
-        else
-            restart(du_start);
-        if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, opts.max_iter);
-        if (!ok && !rep.needs_refresh && du_start.any()) {
-            // A predicted start can lie on the far side of an instability: once more from the
-            // committed state, with a budget of its own.
-            restart(VecX::Zero(ndof));
-            ok = ptc(stress_mask, rep.iterations + opts.max_iter);
-        }
-        if (!ok && !rep.needs_refresh && opts.path_steps > 0) {
-            // No equilibrium that a single return mapping from the committed state reaches (a
-            // collapse: the forces of that mapping do no dissipative work along a path, and the
-            // relaxation and the continuation wander). The dissipative relaxation from Newton's
-            // start settles, like DEM, to the tolerance itself (where the start is already near
-            // equilibrium, Newton's trouble is there), and Newton and the continuation finish
-            // from where it stops.
+        // No equilibrium that a single return mapping from the committed state reaches (a
+        // collapse: the forces of that mapping do no dissipative work along a path, and the
+        // relaxation and the continuation wander). The dissipative relaxation from Newton's
+        // start settles, like DEM, to the tolerance itself (where the start is already near
+        // equilibrium, Newton's trouble is there), and Newton and the continuation finish
+        // from where it stops.
+        bool path_tried = false;
+        auto dissipative = [&]() {
+            if (ok || rep.needs_refresh || opts.path_steps <= 0 || path_tried) return;
+            path_tried = true;
             const int before = rep.relaxation_steps;
             relax_then_newton(opts.path_steps, opts.tol, true, rep.iterations + opts.newton_iter);
-            rep.dissipative_steps = rep.relaxation_steps - before;
+            rep.dissipative_steps += rep.relaxation_steps - before;
             if (!ok && !rep.needs_refresh) ok = ptc(stress_mask, rep.iterations + opts.max_iter);
+        };
+        if (path_start) dissipative();
+        if (!ok && !rep.needs_refresh) {
+            if (opts.relax_steps > 0)
+                relax_then_newton(opts.relax_steps, opts.relax_tol, false,
+                                  std::min(opts.max_iter, rep.iterations + opts.newton_iter));
+            else
+                restart(du_start);
+            if (!ok && !rep.needs_refresh)
+                ok = ptc(stress_mask, path_tried ? rep.iterations + opts.max_iter : opts.max_iter);
         }
+        // A predicted start can lie on the far side of an instability: once more from the
+        // committed state, with a budget of its own (before the dissipative relaxation, or
+        // only where that fails too: opts.restart_first).
+        auto from_committed = [&]() {
+            if (ok || rep.needs_refresh || !du_start.any()) return;
+            restart(VecX::Zero(ndof));
+            ok = ptc(stress_mask, rep.iterations + opts.max_iter);
+        };
+        if (opts.restart_first) from_committed();
+        dissipative();
+        if (!opts.restart_first) from_committed();
     }
 
     if (ok) {
@@ -908,6 +924,7 @@ SolveReport Cell::solve(const Vec3& de, const std::array<bool, 3>& stress_mask, 
     rep.residual = rf;
     rep.stress_residual = rs;
     if (!repeated) first_relaxed_ = rep.relaxation_steps >= kRelaxedSteps;
+    trial_dissipative_ = ok && rep.dissipative_steps > 0;
     trial_valid_ = ok;
     return rep;
 }

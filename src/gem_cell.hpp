@@ -104,6 +104,10 @@ struct SolveOptions {
     int reuse_iter = 4;         // iterations on the last converged solve's factorization (0: none)
     bool relax_first = true;    // a step's first solve starts with the relaxation where the
                                 // last step's did relax (Cell::relax_first)
+    bool restart_first = true;  // the continuation from the committed state before the
+                                // dissipative relaxation (else after it, where it fails)
+    bool path_first = false;    // a repeated solve starts with the dissipative relaxation where
+                                // the last converged solve needed it (Cell::solve)
 };
 
 struct SolveReport {
@@ -260,6 +264,7 @@ private:
     bool trial_valid_ = false;
     bool relax_first_ = false;    // see relax_first()
     bool first_relaxed_ = false;  // the first solve of this step relaxed (kRelaxedSteps)
+    bool trial_dissipative_ = false;  // the last converged solve took the dissipative path
     // The stiffness pattern and factorization of the solves of one step (from commit to
     // commit): the pattern holds every pair loaded in them, and after a converged solve the
     // factorization is that of its final state or of one next to it (Newton's last iterate, or

@@ -515,6 +515,32 @@ def test_collapse_settles_by_the_dissipative_relaxation():
     assert r.stress[1] > 1.03 * GemCell(cell).stress[1]  # the collapse: |σyy| fell by over 3 %
 
 
+def test_a_repeated_collapse_can_skip_the_continuation():
+    """Repeating the collapse's trial with a 5 % larger increment (as an FE² Newton iteration
+    does): with the defaults the continuation from the last trial and the one from the committed
+    state both fail (400 iterations) before the dissipative relaxation settles it;
+    ``restart_first=False`` tries the dissipative relaxation before the continuation from the
+    committed state, ``path_first`` starts with it, since the trial before needed it. The
+    relaxation restarts from the same start in each case, so all three land in the same
+    equilibrium, to the last bit (measured: 400, 200 and 0 iterations, 0.41, 0.23, 0.02 s)."""
+    cell = Cell.load(COLLAPSE)
+    de = np.asarray(COLLAPSE_DE)
+    runs = {}
+    for name, kw in (("default", {}), ("restart last", {"restart_first": False}), ("path first", {"path_first": True})):
+        gem = GemCell(cell, SolverOptions(max_cuts=0, **kw))
+        assert gem.trial(de).dissipative_steps > 0
+        runs[name] = (gem.trial(1.05 * de), gem)
+    (r0, g0), (r1, _), (r2, g2) = runs.values()
+    assert r0.dissipative_steps > 0 and r0.iterations >= 2 * SolverOptions().max_iter
+    assert r1.dissipative_steps > 0 and r1.iterations <= r0.iterations - SolverOptions().max_iter
+    assert r2.dissipative_steps > 0 and r2.iterations < 10 and r2.residual < 1e-8
+    for r in (r1, r2):
+        np.testing.assert_array_equal(r.stress, r0.stress)
+        np.testing.assert_array_equal(r.tangent, r0.tangent)
+    g2.commit()
+    assert equilibrium_residual(g2.cell()) < 1e-8
+
+
 def pair_key(i, j, sx, sy):
     """One name for a pair and its image shift, whichever grain comes first."""
     return (i, j, sx, sy) if (i, sx, sy) <= (j, -sx, -sy) else (j, i, -sx, -sy)

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -128,6 +128,29 @@ class SolverOptions:
         solves of ``validation/bench_fe2.py --quick`` took 92 ms against 1134 ms with 1 and the
         continuation from the committed state, measured once in development; post-peak
         element-test paths differ).
+    restart_first : bool
+        Where the continuation from Newton's start fails, the continuation from the committed
+        state (a start on the far side of an instability) runs before the dissipative
+        relaxation (True, the default, with which every study ran), or only where that fails
+        too (False). On the whole path of ``validation/bench_fe2.py`` (four 400-grain cells,
+        100 steps to 10 %), 215 of 2976 trials reached the dissipative relaxation, each after
+        both continuations had failed (398 iterations, 57 % of the cell time), and the
+        continuation from the committed state succeeded in 13 of the 228 trials that tried it.
+        False: 310 s against 461 s for the path (run side by side, one process each), 594
+        against 680 macro iterations, the same curve to the peak within 0.2 % (q at the peak
+        140.02 against 139.87 kPa), a different one past it. The 200-grain biaxial to 10 %,
+        seeds 1–3: 1960, 1889, 1441 iterations against 2845, 2599, 3010, the same curve to
+        the last bit up to 3.0, 7.1 and 3.8 % axial strain (seed 1's peak at 4 %: σ1/σ3 2.5803
+        against 2.5905).
+    path_first : bool
+        A repeated trial (an FE² Newton iteration) starts with the dissipative relaxation where
+        the trial before it ended there (default False, as every study ran): a nearby increment
+        from a nearby start collapses alike (134 of the 196 trials after such a trial did, on
+        the path above). The relaxation restarts from the same start either way, so where the
+        continuation would have failed again the result is the same to the last bit (the
+        collapse cells of ``tests/test_gem.py``). With ``restart_first=False`` on that path:
+        241 s (−48 % against the defaults), 737 macro iterations (more: the cells' response
+        moves with the iterates), q at the peak 140.11 kPa.
     """
 
     tol: float = 1e-8
@@ -143,6 +166,8 @@ class SolverOptions:
     reuse_iter: int = 4
     relax_first: bool = True
     predictor: int = 2
+    restart_first: bool = True
+    path_first: bool = False
 
     def __post_init__(self):
         if not (0 < self.tol < 1):
@@ -159,11 +184,36 @@ class SolverOptions:
         if not self.max_margin >= self.margin:
             raise InputError(f"max_margin must be >= margin, got {self.max_margin!r}")
 
+    @classmethod
+    def parse(cls, items):
+        """``KEY=VALUE`` strings (a command line's) as a dict of typed option values, e.g.
+        ``["restart_first=false", "max_iter=100"]`` -> ``{"restart_first": False, "max_iter": 100}``."""
+        kinds = {f.name: f.type for f in fields(cls)}
+        out = {}
+        for item in items or ():
+            key, sep, text = str(item).partition("=")
+            key = key.strip().replace("-", "_")
+            if not sep or key not in kinds:
+                raise InputError(f"cell option {item!r}: give KEY=VALUE with KEY one of {', '.join(kinds)}")
+            kind, text = kinds[key], text.strip()
+            try:
+                if kind in ("bool", bool):
+                    if text.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                        raise ValueError
+                    out[key] = text.lower() in ("1", "true", "yes")
+                else:
+                    out[key] = (int if kind in ("int", int) else float)(text)
+            except ValueError:
+                raise InputError(f"cell option {key}: {text!r} is not a valid {kind} value") from None
+        cls(**out)  # the options' own checks
+        return out
+
     def core(self):
         o = _core.SolveOptions()
         o.tol, o.max_iter, o.regularization = self.tol, self.max_iter, self.regularization
         o.newton_iter, o.predictor, o.reuse_iter = self.newton_iter, int(self.predictor), int(self.reuse_iter)
-        o.relax_first = bool(self.relax_first)
+        o.relax_first, o.restart_first = bool(self.relax_first), bool(self.restart_first)
+        o.path_first = bool(self.path_first)
         o.relax_steps, o.relax_tol, o.path_steps = self.relax_steps, self.relax_tol, self.path_steps
         return o
 
