@@ -12,7 +12,7 @@ from yade_fe2 import cli
 from yade_fe2.cell import Cell
 from yade_fe2.errors import ConvergenceError, InputError
 from yade_fe2.fe2 import (BiaxialCase, ElasticFactory, HyperbolicElastic, HyperbolicFactory, Model,
-                          biaxial_model, drained_biaxial, isotropic_stress, parse_mesh, run_biaxial,
+                          biaxial_model, drained_biaxial, isotropic_stress, law_factory, parse_mesh, run_biaxial,
                           run_problem)
 from yade_fe2.fe2.laws import LinearElastic
 from yade_fe2.fe2.points import SerialPoints
@@ -695,6 +695,14 @@ def test_bad_input_other(tmp_path):
     assert cli.main(["fe2", "biaxial", "--law", "toy", "--mesh", "4by8", "--out", str(tmp_path / "x")]) == 2
     assert cli.main(["fe2", "biaxial", "--law", "toy", "--sigma3", "-1", "--out", str(tmp_path / "x")]) == 2
     assert cli.main(["fe2", "biaxial", "--law", "toy", "--grow-after", "-1", "--out", str(tmp_path / "x")]) == 2
+    # settings of the GEM cells' solver: checked before any cell is made
+    with pytest.raises(InputError, match="settings of GEM cells"):
+        run_biaxial(str(tmp_path / "y"), law="toy", cell_options={"path_first": True})
+    with pytest.raises(InputError, match="cell options.*unexpected keyword"):
+        law_factory("gem", S3, cell_options={"no_such_option": 1})
+    assert law_factory("gem", S3, cell_options={"path_first": True}).options == {"options": {"path_first": True}}
+    for bad in ("no_such_option=1", "max_iter=lots", "path_first=maybe", "tol=2"):
+        assert cli.main(["fe2", "biaxial", "--cell-option", bad, "--out", str(tmp_path / "x")]) == 2
 
 
 def test_point_set_protocol_errors():

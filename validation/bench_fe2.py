@@ -26,7 +26,10 @@ against its first steps):
 Writes ``validation/results/bench_fe2.md`` / ``.json``; ``--quick`` runs a smaller reduced
 mesh and fewer steps (and the path to 2 % only). ``--grow-after N`` runs ours with the macro
 solver's ``grow_after`` (off by default, and in every study), where cut-back sub-steps double
-again after N converged ones, and writes ``bench_fe2[_quick]_growN.md`` / ``.json``.
+again after N converged ones, and writes ``bench_fe2[_quick]_growN.md`` / ``.json``;
+``--cell-option KEY=VALUE`` (repeatable) runs ours with that setting of the cells' solver
+(:class:`yade_fe2.gem.SolverOptions`, e.g. ``restart_first=false``), results to
+``bench_fe2[_quick]_KEY.VALUE``.
 
 Where Debian's python3-escript is installed (``esys.escript`` importable with its
 ``run-escript3`` environment), the same run also **measures** the peer on the reduced problem:
@@ -59,17 +62,19 @@ PROBLEM = dict(sigma3=1e5, element="q4", smooth=True, tol=1e-6, vtk=False, hdf5=
                save_cells="none")
 
 
-def run(out, law, mesh, steps, grains, workers, factory=None, **kw):
+def run(out, law, mesh, steps, grains, workers, factory=None, cell_options=None, **kw):
     """One run of the benchmark's problem (``kw``: more options of ``run_biaxial``, or others than
-    :data:`PROBLEM`'s); GEM cells of seed 1 unless ``factory`` is given. A run that stops
-    (ConvergenceError) is returned with the steps it did and the reason (``stopped``)."""
+    :data:`PROBLEM`'s); GEM cells of seed 1 (with the solver settings ``cell_options``) unless
+    ``factory`` is given. A run that stops (ConvergenceError) is returned with the steps it did
+    and the reason (``stopped``)."""
     from yade_fe2.fe2 import run_biaxial
     from yade_fe2.fe2.biaxial import GemFactory
 
     if os.path.isdir(out):
         shutil.rmtree(out)
     if factory is None and law == "gem":
-        factory = GemFactory(PROBLEM["sigma3"], grains=grains, seed=1)
+        factory = GemFactory(PROBLEM["sigma3"], grains=grains, seed=1,
+                             options={"options": dict(cell_options)} if cell_options else {})
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.fe2.checkpoint import load_checkpoint
@@ -130,7 +135,13 @@ def main(argv=None):
     ap.add_argument("--grow-after", type=int, default=None,
                     help="run ours with the macro solver's grow_after (cut-back sub-steps double again after this "
                          "many converged ones; off by default, as in the studies); results to bench_fe2[_quick]_growN")
+    ap.add_argument("--cell-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="run ours with this setting of the cells' solver (yade_fe2.gem.SolverOptions; repeatable; "
+                         "the studies ran with the defaults); results to bench_fe2[_quick]_KEY.VALUE[-...]")
     args = ap.parse_args(argv)
+    from yade_fe2.gem import SolverOptions
+
+    cell_options = SolverOptions.parse(args.cell_option)
     mesh, steps = ("1x2", 3) if args.quick else ("2x4", 5)
     work = os.path.join(C.WORK, "bench_fe2")
     load = os.getloadavg()[0]
@@ -140,11 +151,13 @@ def main(argv=None):
     macro = run(os.path.join(work, "macro"), "elastic", "8x16", steps, PEER_GRAINS, 1)
     C.log(f"GEM cells: {mesh} Q4, {PEER_GRAINS}-grain cells, {steps} steps, {args.workers} workers")
     grow = {} if args.grow_after is None else {"grow_after": args.grow_after}
-    gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers, **grow)
+    gem = run(os.path.join(work, "gem"), "gem", mesh, steps, PEER_GRAINS, args.workers, cell_options=cell_options,
+              **grow)
 
     path_steps = 20 if args.quick else PEER_STEPS
     C.log(f"whole path: 1x1 Q4, {PEER_GRAINS}-grain cells, {path_steps} steps, {args.workers} workers")
-    path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers, **grow)
+    path = run(os.path.join(work, "path"), "gem", "1x1", path_steps, PEER_GRAINS, args.workers,
+               cell_options=cell_options, **grow)
     path_times = path["step_times"]
     done = path["steps_done"]
     whole = "whole path" if path_steps == PEER_STEPS else f"path to {path_steps / 10:g} %"
@@ -173,14 +186,17 @@ def main(argv=None):
                     "peak_deviator": path["peak_deviator"],
                     "axial_strain_at_peak": path["axial_strain_at_peak"], "factor": path_factor},
            "extrapolated_step_time_512_whole_path": whole_step, "speedup_whole_path": whole_ratio,
-           "build": build, "started": started, "grow_after": args.grow_after}
+           "build": build, "started": started, "grow_after": args.grow_after, "cell_options": cell_options}
     lines = [f"# FE² benchmark{' (quick)' if args.quick else ''}: the peer's biaxialSmooth size", "",
              f"Started {started}; {os.cpu_count()} cores, load average {load:.1f} at the start; "
              f"GEM build {res['build']}. Smooth platens, σ3 = 0.1 MPa, Δε = 1e-3 per step, one "
              f"{PEER_GRAINS}-grain cell (seed 1) at every point, cells to 1e-8, macro residual 1e-6, "
              f"{args.workers} worker processes"
-             + ("." if args.grow_after is None else
-                f"; cut-back sub-steps double again after {args.grow_after} converged ones (`--grow-after`)."), "",
+             + ("" if args.grow_after is None else
+                f"; cut-back sub-steps double again after {args.grow_after} converged ones (`--grow-after`)")
+             + ("." if not cell_options else
+                "; cells' solver settings (`--cell-option`): "
+                + ", ".join(f"`{k}={v}`" for k, v in cell_options.items()) + "."), "",
              C.md_table(["quantity", "value"], [
                  ["reduced run", f"{mesh} Q4 = {points} cells, {steps} steps"],
                  ["Newton iterations per step", " ".join(map(str, gem["iterations_per_step"]))],
@@ -239,7 +255,8 @@ def main(argv=None):
                   ]), ""]
     else:
         lines += [f"Peer not measured in this run: {peer.get('skipped')}", ""]
-    name = ("bench_fe2_quick" if args.quick else "bench_fe2") + ("" if args.grow_after is None else f"_grow{args.grow_after}")
+    name = (("bench_fe2_quick" if args.quick else "bench_fe2") + ("" if args.grow_after is None else f"_grow{args.grow_after}")
+            + ("" if not cell_options else "_" + "-".join(f"{k}.{v}" for k, v in cell_options.items())))
     C.write_results(name, lines, res)
 
 

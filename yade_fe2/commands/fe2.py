@@ -37,6 +37,9 @@ def add_parser(sub):
     g.add_argument("--friction", type=float, default=25.0, help="contact friction angle of GEM cells [deg] (default 25)")
     g.add_argument("--seed", type=int, default=0, help="random seed of the cells (default 0)")
     g.add_argument("--heterogeneous", action="store_true", help="a different random cell at every Gauss point")
+    g.add_argument("--cell-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the GEM cells' solver (yade_fe2.gem.SolverOptions), e.g. restart_first=false; "
+                        "repeatable")
     g = b.add_argument_group("solver")
     g.add_argument("--tol", type=float, default=1e-6, help="relative force residual tolerance (default 1e-6)")
     g.add_argument("--max-iter", type=int, default=20, help="Newton iterations per step before a cutback (default 20)")
@@ -104,6 +107,12 @@ def _progress_bar(steps, enabled):
 def run(args):
     from ..fe2.biaxial import run_biaxial
 
+    cell_options = None
+    if args.cell_option:
+        from ..gem import SolverOptions
+
+        cell_options = SolverOptions.parse(args.cell_option)
+
     mode = "mpi" if args.mpi else ("processes" if args.workers > 1 else "serial")
     root = True
     if args.mpi:
@@ -129,7 +138,7 @@ def run(args):
             args.out, sigma3=args.sigma3, axial_strain=args.axial_strain, steps=args.steps,
             mesh=args.mesh, element=args.element, width=args.width, height=args.height,
             smooth=args.smooth, law=args.law, grains=args.grains, seed=args.seed, friction_deg=args.friction,
-            heterogeneous=args.heterogeneous, mode=mode, workers=args.workers, resume=args.resume,
+            heterogeneous=args.heterogeneous, cell_options=cell_options, mode=mode, workers=args.workers, resume=args.resume,
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
             hdf5=not args.no_hdf5, plots=not args.no_plots, plot_every=args.plot_every, tol=args.tol,
             max_iter=args.max_iter, max_cutbacks=args.max_cutbacks, progress=progress,

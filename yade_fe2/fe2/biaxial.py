@@ -286,15 +286,28 @@ class GemFactory:
         return {k: v for k, v in self.__dict__.items() if k != "_proto"}
 
 
-def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_deg=25.0):
+def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_deg=25.0, cell_options=None):
     """The factory of a named law: ``"gem"``, ``"elastic"`` or ``"toy"`` (HyperbolicElastic);
-    ``friction_deg`` is the contact friction angle of GEM cells."""
+    ``friction_deg`` is the contact friction angle of GEM cells, ``cell_options`` a dict of
+    :class:`~yade_fe2.gem.SolverOptions` fields for them (default: none, the defaults)."""
+    if cell_options and law != "gem":
+        raise InputError(f"cell options are settings of GEM cells; law {law!r} has none")
     if law == "gem":
         if not (isinstance(grains, int) and grains >= 2):
             raise InputError(f"grains must be an integer >= 2, got {grains!r}")
         if not 0.0 <= friction_deg < 90.0:
             raise InputError(f"friction angle must be in [0°, 90°), got {friction_deg!r}°")
-        return GemFactory(sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous, friction_deg=friction_deg)
+        options = {}
+        if cell_options:
+            from ..gem import SolverOptions
+
+            try:
+                SolverOptions(**cell_options)
+            except TypeError as exc:
+                raise InputError(f"cell options: {exc}") from None
+            options = {"options": dict(cell_options)}
+        return GemFactory(sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous, friction_deg=friction_deg,
+                          options=options)
     if law == "elastic":
         if heterogeneous:
             raise InputError("--heterogeneous needs --law gem or toy (the elastic law has no randomness)")
@@ -326,7 +339,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                 tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
                 follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
                 collapse_jump=COLLAPSE_JUMP, last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE,
-                grow_after=None, **case_kw):
+                grow_after=None, cell_options=None, **case_kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
     Parameters
@@ -377,6 +390,9 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     grow_after : int or None
         Converged sub-steps in a row after which a cut-back sub-step doubles again (default None:
         never; the validation studies ran without it), counted as ``regrown_substeps``.
+    cell_options : dict, optional
+        :class:`~yade_fe2.gem.SolverOptions` fields of the GEM cells of ``law="gem"`` (e.g.
+        ``{"restart_first": False, "path_first": True}``); not with ``factory``.
 
     Returns
     -------
@@ -392,10 +408,10 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
     if factory is None:
         factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous,
-                              friction_deg=friction_deg)
-        law_desc = repr(factory)
-    else:
-        law_desc = repr(factory)
+                              friction_deg=friction_deg, cell_options=cell_options)
+    elif cell_options:
+        raise InputError("cell_options are for the named GEM law; give them to your factory instead")
+    law_desc = repr(factory)
     model, top = biaxial_model(case)
     cells = _cell_points(model, case, save_cells)
     checkpoint = os.path.join(out, "checkpoint.pkl")
