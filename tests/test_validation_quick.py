@@ -145,5 +145,8 @@ def test_fe2_trial_profile_classes_every_cell_trial(tmp_path):
     assert repeated == points * (sum(res["macro_iterations"]) - res["steps"])
     assert sum(k["ms_total"] for k in kinds.values() if k["trials"]) == pytest.approx(1e3 * res["cell_time"])
     assert sum(p["trials"] for p in res["per_step"]) == len(prof.TRIALS)
+    routes = res["by_route"]
+    assert sum(r["trials"] for r in routes.values()) == len(prof.TRIALS)
+    assert sum(r["ms_total"] for r in routes.values() if r["trials"]) == pytest.approx(1e3 * res["cell_time"])
     assert 0 < res["cell_time"] < sum(res["step_times"])
     assert os.path.exists(tmp_path / "fe2_trial_profile.md")

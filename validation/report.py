@@ -7,8 +7,10 @@ Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
-bench_cell.py, bench_fe2.py, fe2_trial_profile.py, grow_after_study.py, peer_study.py,
-fe2_biaxial_study.py, mesh_study.py, specimen_dem_study.py: :data:`EXISTING`) are included
+bench_cell.py, bench_fe2.py (also with the cells' solver options restart_first=false and
+path_first=true), fe2_trial_profile.py (also on the whole path, with and without them),
+grow_after_study.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
+specimen_dem_study.py: :data:`EXISTING`) are included
 by reference; ``--all`` reruns them first (hours). ``--quick --all`` reruns every one of them in
 its own ``--quick`` mode instead (:data:`QUICK`), so that one command regenerates a quick report of
 everything.
@@ -337,7 +339,12 @@ EXISTING = (
     ("bench_cell.py", ("bench_cell.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
     ("bench_fe2.py", ("bench_fe2.md",)),
+    ("bench_fe2.py --no-peer --cell-option restart_first=false --cell-option path_first=true",
+     ("bench_fe2_restart_first.False-path_first.True.md",)),
     ("fe2_trial_profile.py", ("fe2_trial_profile.md",)),
+    ("fe2_trial_profile.py --path", ("fe2_trial_profile_path.md",)),
+    ("fe2_trial_profile.py --path --cell-option restart_first=false --cell-option path_first=true",
+     ("fe2_trial_profile_path_restart_first.False-path_first.True.md",)),
     ("grow_after_study.py", ("grow_after_study.md",)),
     ("peer_study.py", ("peer_study.md",)),
     ("fe2_biaxial_study.py --mesh 4x8 --grains 200 --steps 20", ("fe2_biaxial_4x8_200g_phi25", "table.md")),
