@@ -28,8 +28,10 @@ falling residual (``damped_iterations`` counts them). Where the continuation fai
 collapse: the single return mapping of every contact from the committed state does no
 dissipative work along a path, so no damped path settles under it), a *dissipative* relaxation
 from the same start, whose friction works step by step as in DEM, settles the cell in its next
-stable state and Newton finishes (``dissipative_steps`` counts its steps). In Newton and the continuation, a grain
-whose contacts all slide (no rotational stiffness: the linear step would spin it without bound)
+stable state and Newton finishes (``dissipative_steps`` counts its steps; by default the
+continuation from the committed state is tried before it, and an FE² Newton iteration's
+trial goes down the whole cascade again: ``restart_first`` and ``path_first`` change that).
+In Newton and the continuation, a grain whose contacts all slide (no rotational stiffness: the linear step would spin it without bound)
 takes the exact root of its moment as its rotation step. A step that does not converge is cut in
 halves (up to ``options.max_cuts`` times); one that still fails raises
 :class:`~yade_fe2.errors.ConvergenceError` carrying the committed cell and the residual: an
