@@ -189,19 +189,28 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   and coordination, and resumed its finished test) and the audit 192 s. Those runs took
   about 6 h of wall time together, so from nothing `report.py --all` takes about 6 h here.
   This file was then regenerated from its results by `report.py` with this summary.
-- **This regeneration.** GEM build 6c04c55600 (commit 908a628; before it 92f401d57f, commit
-  c9539b3) changes no result: 92f401d57f made the relaxation's force evaluation cheaper,
+- **This regeneration.** GEM build 476a1fa467 (commit b6202cf) adds two settings of the
+  cells' solver, off by default: `restart_first=False` (the dissipative relaxation before the
+  continuation from the committed state) and `path_first=True` (a repeated trial starts on the
+  dissipative path where the trial before ended there). With the defaults it gives the results
+  of 6c04c55600 (commit 908a628) and 92f401d57f (commit c9539b3) to the last bit, and those
+  builds gave d5cadb574f's: 92f401d57f made the relaxation's force evaluation cheaper,
   6c04c55600 the dissipative relaxation's reference and the near list's layout. `report.py`
-  reran the cell-level studies on it (2026-12-21 06:50, 257 s with the packings cached), and
-  every figure of sections 1–3 (the 30 particle-count curves, the spring and structure tables)
-  is the same as d5cadb574f's to the last digit, wall times aside. The benchmarks of section 4
-  were rerun on it (06:28–06:44), with the same iteration counts as on d5cadb574f. The other
+  reran the cell-level studies on 476a1fa467 (2026-12-21 12:24, with the packings cached),
+  and every figure of sections 1–3 (the 30 particle-count curves, the spring and structure
+  tables) is the same as d5cadb574f's to the last digit, wall times aside. The benchmarks of
+  section 4 (bench_cell.py, bench_fe2.py and its `--quick` mode, peer_study.py, the new
+  whole-path trial profile) were rerun on it (11:32–12:21), with the same iteration counts as
+  on d5cadb574f; bench_fe2.py and the whole-path profile also with the two settings on. The
+  pre-peak trial profile and the grow_after study are those of 6c04c55600 (the profile rerun
+  on 476a1fa467 at 12:24, beside other work, gave the same counts). The other
   studies of section 4 are those of d5cadb574f; the later builds reproduce them to the last
-  digit where checked: the 200-grain biaxial of bench_cell.py, the three 2 × 4 / 100-grain
-  φ = 25° FE² runs (whose cells follow stalled iterates in 7 steps) and the whole path of
-  bench_fe2.py (18 cut-backs, 22 followed sub-steps) on 6c04c55600, and the three 2 × 4 /
-  50-grain φ = 15° runs on 92f401d57f. The macro solver's new option `grow_after` (cut-back
-  sub-steps double again) is off by default and in every study.
+  digit where checked: the 200-grain biaxial of bench_cell.py (compared array for array on
+  476a1fa467) and the whole path of bench_fe2.py (18 cut-backs, 22 followed sub-steps) on
+  6c04c55600 and 476a1fa467, the three 2 × 4 / 100-grain φ = 25° FE² runs (whose cells
+  follow stalled iterates in 7 steps) on 6c04c55600, and the three 2 × 4 / 50-grain φ = 15°
+  runs on 92f401d57f. The macro solver's option `grow_after` (cut-back sub-steps double again) and
+  the two cell settings are off in every study.
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
@@ -234,7 +243,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
 - **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f, the benchmarks
-  on 6c04c55600 (the same results); the FE² studies
+  on 476a1fa467 (the same results with its defaults); the FE² studies
   of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
   sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
   strain change), the mesh studies resumed under session 17's versions of those rules (which act
@@ -302,32 +311,40 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     `--follow-tol 1e-2` run at 0.3 MPa (3 of them come apart), and the heterogeneous 4 × 8 and
     8 × 16 runs.
   - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak: ours is 19.1× faster on 16 cells over 10 steps, one process each
-    (peer_study.py: 19.03 s against 1.00 s per step), and 16.6× on 32 cells over 5 steps, two
-    processes each (bench_fe2.py: 14.64 s against 0.88 s), with its cells in equilibrium to
-    7e-9 against the peer's 0.14. Extrapolated to the peer's 512 cells, against the peer's step
-    on the same machine (its reduced step × 16): 9.5× over the first 5 steps, but **0.72× over
-    the peer's whole path (100 steps to 10 %)**: past the peak our step costs 13.3× its
-    pre-peak cost (a 1 × 1 run of the same cells, which completes the 100 steps in 359 s with
-    680 Newton iterations and 18 cut-backs, the same counts as on d5cadb574f; 251 s at 04:08 on
-    92f401d57f, in a faster hour), the peer's does not grow. Goal 20×. On that path the steps
-    with cut-backs are the slowest (steps 82 and 52: 49 and 28 s): once a step is cut, its
-    sub-steps keep that size to its end (29–30 sub-steps of about 2 Newton iterations each);
-    the other steps past the peak take 4–15 iterations and cell solves that relax. With
-    `grow_after` (off by default; README) the path takes 14–17 % fewer iterations and half the
-    cut-backs, on another post-peak path from step 52, but no reliable time: steps 52–100 took
-    1.64–2.24 × steps 1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of
-    the benchmark gave 11.7–16.2× on the reduced problem and 0.49–0.92× over the whole path
-    against the peer measured then (its reduced step took 9.1–24.9 s in different hours).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 1.5× as long as the DEM curve
-    of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the
-    peak): 4.2 s against 2.9 s (4.5 s against 1.8 s, 2.5×, at 04:06 on 92f401d57f; on
-    d5cadb574f 6.7 s against 3.3 s, 2.0×, and 5.6 s against 3.5 s, 1.6×, in other hours). The
-    counts are the same on all three builds (2845 iterations, 2651 pseudo-transient, 41111
-    relaxation steps). GEM takes 0.23 s up to the first peak (2 %, 20 steps) and 3.9 s after
-    it: past the peak every step meets
-    rearrangements (481 relaxation steps and 33 pseudo-transient iterations per step on
-    average), and the iterations take 57 % of the time. Goal: 10× faster than DEM.
+    before the peak: ours is 18.7× faster on 16 cells over 10 steps, one process each
+    (peer_study.py), and 18.3× on 32 cells over 5 steps, two processes each (bench_fe2.py,
+    12:09: 12.15 s against 0.66 s), with its cells in equilibrium to 7e-9 against the peer's
+    0.027–0.14. Extrapolated to the peer's 512 cells, against the peer's step on the same machine
+    (its reduced step × 16 = 194 s): 7.6× over the first 5 steps, but **0.59× over the peer's
+    whole path (100 steps to 10 %)**: past the peak our step costs 13.0× its pre-peak cost (a
+    1 × 1 run of the same cells, which completes the 100 steps in 360 s with 680 Newton
+    iterations and 18 cut-backs, the same counts as on d5cadb574f), the peer's does not grow.
+    Goal 20×. The whole-path trial profile (fe2_trial_profile.py --path) says where that time
+    goes: 215 of its 2976 cell trials (7 %) take 57 % of the cell time, each after 398
+    pseudo-transient iterations in two failing continuations before the dissipative
+    relaxation settles it. With the cells' `restart_first=False` and `path_first=True` the
+    profile's steps take 263.6 s against 449.8 s (run side by side), and bench_fe2.py's whole
+    path 170 s against 360 s (run one after the other): 1.24× the peer over the whole path,
+    with 737 Newton iterations and 6 cut-backs; the path parts from the default one at step 7
+    (q −0.9 % there, +0.2 % at the peak), where a default trial needed the continuation from
+    the committed state. On the default path the steps with cut-backs are the slowest
+    (steps 82 and 52: 45 and 31 s): once a step is cut, its sub-steps keep that size to its end
+    (29–30 sub-steps of about 2 Newton iterations each). With `grow_after` (off by default;
+    README) the path takes 14–17 % fewer iterations and half the cut-backs, on another
+    post-peak path from step 52, but no reliable time: steps 52–100 took 1.64–2.24 × steps
+    1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of the benchmark gave
+    11.7–16.6× on the reduced problem and 0.49–0.92× over the whole path against the peer
+    measured then (its reduced step took 9.1–24.9 s in different hours).
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py, 11:52) takes 1.7× as long as the DEM
+    curve of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up
+    to the peak): 5.4 s against 3.1 s (4.2 s against 2.9 s, 1.5×, at 06:30 on 6c04c55600; 4.5 s
+    against 1.8 s, 2.5×, at 04:06 on 92f401d57f; on d5cadb574f 2.0× and 1.6× in other hours).
+    The counts are the same on all these builds (2845 iterations, 2651 pseudo-transient, 41111
+    relaxation steps). GEM takes 0.33 s up to the first peak (2 %, 20 steps) and 5.1 s after
+    it: past the peak every step meets rearrangements (481 relaxation steps and 33
+    pseudo-transient iterations per step on average). With `restart_first=False` (seeds 1–3,
+    a development run) the iterations fall from 2845, 2599, 3010 to 1960, 1889, 1441 but not
+    the time measurably: a 200-grain continuation iteration is cheap. Goal: 10× faster than DEM.
 
 """
 
