@@ -197,7 +197,8 @@ def main(argv=None):
             + ", ".join(f"`{k}={v}`" for k, v in cell_options.items()) + ".")
     lines = [f"# FE² cell trials{what}: where a step's cell time goes", "",
              f"Started {started}; one process (load average {load:.1f} at the start, 2 cores); GEM build "
-             f"{build}. bench_fe2.py's reduced problem: {mesh} Q4 = {points} cells of {args.grains} grains (seed 1), "
+             f"{build}. bench_fe2.py's {'whole path' if args.path else 'reduced problem'}: {mesh} Q4 = {points} cells "
+             f"of {args.grains} grains (seed 1), "
              f"smooth platens, σ3 = 0.1 MPa, {steps} steps of Δε = 1e-3, cells to 1e-8, macro residual 1e-6. "
              f"A repeated trial is a large correction where its increment moved by more than "
              f"{100 * args.split:g} % of its norm from the trial before.{opts}", "",
