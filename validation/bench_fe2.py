@@ -67,14 +67,12 @@ def run(out, law, mesh, steps, grains, workers, factory=None, cell_options=None,
     :data:`PROBLEM`'s); GEM cells of seed 1 (with the solver settings ``cell_options``) unless
     ``factory`` is given. A run that stops (ConvergenceError) is returned with the steps it did
     and the reason (``stopped``)."""
-    from yade_fe2.fe2 import run_biaxial
-    from yade_fe2.fe2.biaxial import GemFactory
+    from yade_fe2.fe2 import law_factory, run_biaxial
 
     if os.path.isdir(out):
         shutil.rmtree(out)
     if factory is None and law == "gem":
-        factory = GemFactory(PROBLEM["sigma3"], grains=grains, seed=1,
-                             options={"options": dict(cell_options)} if cell_options else {})
+        factory = law_factory("gem", PROBLEM["sigma3"], grains=grains, seed=1, cell_options=cell_options)
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.fe2.checkpoint import load_checkpoint
