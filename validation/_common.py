@@ -241,6 +241,16 @@ def finish_study(result, path, md, script, argv, t0):
     return result
 
 
+def options_tag(options):
+    """A results file's suffix for cell solver settings: ``_KEY.VALUE[-KEY.VALUE...]`` ('' for none)."""
+    return "" if not options else "_" + "-".join(f"{k}.{v}" for k, v in options.items())
+
+
+def options_text(options):
+    """Cell solver settings for a results header: ```KEY=VALUE`, ...``."""
+    return ", ".join(f"`{k}={v}`" for k, v in options.items())
+
+
 def write_results(name, lines, result, results=None):
     """Write a benchmark's report lines to ``<results>/<name>.md`` and its ``result`` to
     ``.json`` (``results``: default :data:`RESULTS`), and print the report."""

@@ -193,8 +193,7 @@ def main(argv=None):
              + ("" if args.grow_after is None else
                 f"; cut-back sub-steps double again after {args.grow_after} converged ones (`--grow-after`)")
              + ("." if not cell_options else
-                "; cells' solver settings (`--cell-option`): "
-                + ", ".join(f"`{k}={v}`" for k, v in cell_options.items()) + "."), "",
+                f"; cells' solver settings (`--cell-option`): {C.options_text(cell_options)}."), "",
              C.md_table(["quantity", "value"], [
                  ["reduced run", f"{mesh} Q4 = {points} cells, {steps} steps"],
                  ["Newton iterations per step", " ".join(map(str, gem["iterations_per_step"]))],
@@ -254,7 +253,7 @@ def main(argv=None):
     else:
         lines += [f"Peer not measured in this run: {peer.get('skipped')}", ""]
     name = (("bench_fe2_quick" if args.quick else "bench_fe2") + ("" if args.grow_after is None else f"_grow{args.grow_after}")
-            + ("" if not cell_options else "_" + "-".join(f"{k}.{v}" for k, v in cell_options.items())))
+            + C.options_tag(cell_options))
     C.write_results(name, lines, res)
 
 

@@ -143,7 +143,7 @@ def main(argv=None):
     if steps < 1 or args.grains < 2 or not 0 < args.split < 1:
         ap.error("--steps must be >= 1, --grains >= 2 and --split in (0, 1)")
     TimedLaw.split = args.split
-    tag = "" if not cell_options else "_" + "-".join(f"{k}.{v}" for k, v in cell_options.items())
+    tag = C.options_tag(cell_options)
     out = os.path.join(C.WORK, "fe2_trial_profile", f"{mesh}_{steps}_{args.grains}{tag}")
     build, started, load = C.solver_key(), time.strftime("%Y-%m-%d %H:%M"), os.getloadavg()[0]
     C.log(f"FE² trial profile: {mesh} Q4, {args.grains}-grain cells, {steps} steps, one process")
@@ -193,8 +193,7 @@ def main(argv=None):
     header = ["trial", "trials", "increment moved by", "mean [ms]", "median [ms]", "Newton + PTC iterations", "of which PTC",
               "relaxation steps", "reused-factorization iterations", "share of the cell time"]
     what = " (quick)" if args.quick else " (whole path)" if args.path else ""
-    opts = ("" if not cell_options else " Cells' solver settings (`--cell-option`): "
-            + ", ".join(f"`{k}={v}`" for k, v in cell_options.items()) + ".")
+    opts = "" if not cell_options else f" Cells' solver settings (`--cell-option`): {C.options_text(cell_options)}."
     lines = [f"# FE² cell trials{what}: where a step's cell time goes", "",
              f"Started {started}; one process (load average {load:.1f} at the start, 2 cores); GEM build "
              f"{build}. bench_fe2.py's {'whole path' if args.path else 'reduced problem'}: {mesh} Q4 = {points} cells "
