@@ -26,13 +26,13 @@ import bench_fe2  # noqa: E402
 
 def run(seed, grow, steps, workers):
     """One whole-path run (resumed where it stopped); its curve, summary counts and failure."""
-    from yade_fe2.fe2.biaxial import GemFactory
+    from yade_fe2.fe2 import law_factory
     from yade_fe2.fe2.checkpoint import load_checkpoint
 
     out = os.path.join(C.WORK, "grow_after_study", f"s{seed}_{steps}_" + ("off" if grow is None else f"g{grow}"))
     C.log(f"seed {seed}, grow_after {grow}: {out}")
     kw = {} if grow is None else {"grow_after": grow}
-    factory = GemFactory(bench_fe2.PROBLEM["sigma3"], grains=bench_fe2.PEER_GRAINS, seed=seed)
+    factory = law_factory("gem", bench_fe2.PROBLEM["sigma3"], grains=bench_fe2.PEER_GRAINS, seed=seed)
     curve, failure = C.fe2_biaxial_run(out, factory, law="gem", axial_strain=1e-3 * steps, steps=steps, mesh="1x1",
                                        mode="processes", workers=workers,
                                        **bench_fe2.PROBLEM, **kw)
