@@ -327,7 +327,11 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     path 170 s against 360 s (run one after the other): 1.24× the peer over the whole path,
     with 737 Newton iterations and 6 cut-backs; the path parts from the default one at step 7
     (q −0.9 % there, +0.2 % at the peak), where a default trial needed the continuation from
-    the committed state. On the default path the steps with cut-backs are the slowest
+    the committed state. They are not a general gain: at the paper's cell size with rough
+    platens (4 × 8, 200-grain cells) both on took 1507 Newton iterations for 19 steps at
+    0.2 MPa against the study's 442, and `restart_first=False` alone 793 against 497 at
+    0.2 MPa and 861 against 660 at 0.4 MPa (251 against 276 at 0.3 MPa; README), so they stay
+    off by default. On the default path the steps with cut-backs are the slowest
     (steps 82 and 52: 45 and 31 s): once a step is cut, its sub-steps keep that size to its end
     (29–30 sub-steps of about 2 Newton iterations each). With `grow_after` (off by default;
     README) the path takes 14–17 % fewer iterations and half the cut-backs, on another
