@@ -210,7 +210,9 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   6c04c55600 and 476a1fa467, the three 2 × 4 / 100-grain φ = 25° FE² runs (whose cells
   follow stalled iterates in 7 steps) on 6c04c55600, and the three 2 × 4 / 50-grain φ = 15°
   runs on 92f401d57f. The macro solver's option `grow_after` (cut-back sub-steps double again) and
-  the two cell settings are off in every study.
+  the two cell settings are off in every study. Regenerated once more on 476a1fa467 from the
+  same caches (the time in this file's first line) for one sentence of section 4 (the two settings measured at
+  the paper's cell size); every table the same.
 - **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
   block LU, Newton going on past its first iterations while it converges; the numerics of
   af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
