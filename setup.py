@@ -11,7 +11,7 @@ core = Pybind11Extension(
     include_dirs=["src", "/usr/include/eigen3", "/usr/include/suitesparse"],
     libraries=["klu", "amd", "colamd", "btf", "suitesparseconfig"],
     cxx_std=17,
-    extra_compile_args=["-O3", "-DNDEBUG"],
+    extra_compile_args=["-O3", "-DNDEBUG", "-fno-math-errno"],
 )
 
 setup(ext_modules=[core])

@@ -93,18 +93,9 @@ void Cell::evaluate(bool jacobian) {
         nl.F = F;
         nl.skin = kNearSkin * (n_ ? r_.mean() : 0.0);
         nl.lmax = 0.0;
-    } else {
-        // Only the near pairs were written since the full pass.
-        for (const NearPair& q : nl.pairs) {
-            const int c = q.c;
-            fn_[c] = ft_[c] = 0.0;
-            status_[c] = Open;
-            bonded_[c] = 0;
-            if (!jacobian) continue;
-            ft_trial_[c] = ft_limit_[c] = 0.0;
-            slide_geometry_.row(c).setZero();
-        }
     }
+    // Since the full pass only the near pairs were written: every visit below writes its pair,
+    // an open one as open (`open`).
     Mat3 dS_de = Mat3::Zero();
     if (jacobian) {
         stiff_.clear();
@@ -124,6 +115,14 @@ void Cell::evaluate(bool jacobian) {
     auto visit = [&, F, kn, kt, mu](Sums& acc, std::size_t c, const Vec2& l0, double reach,
                                     auto with_jacobian) __attribute__((always_inline)) {
         constexpr bool want_jacobian = decltype(with_jacobian)::value;
+        auto open = [&]() {
+            fn_[c] = ft_[c] = 0.0;
+            status_[c] = Open;
+            bonded_[c] = 0;
+            if constexpr (!want_jacobian) return;
+            ft_trial_[c] = ft_limit_[c] = 0.0;
+            slide_geometry_.row(c).setZero();
+        };
         const Pair& p = pairs_[c];
         const int i = p.i, j = p.j;
         const Vec2 ui = du_.segment<2>(3 * i), uj = du_.segment<2>(3 * j);
@@ -137,7 +136,10 @@ void Cell::evaluate(bool jacobian) {
             }
             nl.lmax = std::max(nl.lmax, l0.norm());
         }
-        if (!bonded && l.squaredNorm() >= reach * reach) return;
+        if (!bonded && l.squaredNorm() >= reach * reach) {
+            if (!full) open();
+            return;
+        }
         const double d = l.norm();
         const Vec2 n = l / d;
         const Vec2 t(-n[1], n[0]);
@@ -162,7 +164,10 @@ void Cell::evaluate(bool jacobian) {
             const bool shear_break = std::abs(ft_trial) > -fn * mu + c_;
             if (tension_break || shear_break) {
                 bonded = false;
-                if (delta <= 0.0) return;
+                if (delta <= 0.0) {
+                    if (!full) open();
+                    return;
+                }
             }
         }
         const double limit = -fn * mu + (bonded ? law_.cohesion : 0.0);
