@@ -101,6 +101,7 @@ def gem_run(cell, axial_strain, steps, tol):
     out = os.path.join(C.WORK, "bench_gem200")
     failure = None
     C.log(f"GEM biaxial of 200 grains to {100 * axial_strain:g} % in {steps} steps, tol {tol:g} ...")
+    t0 = time.perf_counter()
     try:
         res = elementtests.biaxial(cell, axial_strain, steps, options=SolverOptions(tol=tol), out=out,
                                    progress=progress)
@@ -110,8 +111,9 @@ def gem_run(cell, axial_strain, steps, tol):
         C.log(f"  GEM FAILED: {exc}")
     finally:
         timers.restore()
+    elapsed = time.perf_counter() - t0  # the whole test: rows, checkpoints, CSV, PNG, JSON
     steps_log = per_step[1:]  # row 0: the consolidation, not a test step
-    return res, steps_log, per_step[0], failure
+    return res, steps_log, per_step[0], failure, elapsed
 
 
 def stick_stiffness(cell, regularization=1e-10):
@@ -202,7 +204,7 @@ def main(argv=None):
     from yade_fe2.yadeenv import import_yade
 
     import_yade()  # YADE's start-up (2 s) is neither code's: a cached cell would leave it to GEM's first refresh
-    gem_res, log, prep, failure = gem_run(cell, axial_strain, steps, args.tol)
+    gem_res, log, prep, failure, gem_elapsed = gem_run(cell, axial_strain, steps, args.tol)
     gs = gem_res["summary"]
     it = np.array([s["iterations"] for s in log])
     damped = np.array([s["damped"] for s in log])
@@ -240,7 +242,8 @@ def main(argv=None):
              "(other jobs share the machine: timings are indicative).", ""]
     gem_rows = [
         ("steps done", f"{gs['steps_done']} / {steps}" + (f" (FAILED at step {failure['step']}: {failure['where']})" if failure else "")),
-        ("wall time (test, incl. consolidation and I/O)", f"{gs['wall_time']:.2f} s"),
+        ("solver time (the consolidation and the steps' solves, without rows or files)", f"{gs['wall_time']:.2f} s"),
+        ("elapsed, whole test (with the curve's rows, checkpoints, CSV, PNG, JSON)", f"{gem_elapsed:.2f} s"),
         ("wall time of the steps", f"{st.sum():.2f} s ({st[:len(pre)].sum():.2f} s up to the first peak at step {k_peak}, "
                                     f"{st[len(pre):].sum():.2f} s after)"),
         ("time per step: median / max", f"{1e3 * np.median(st):.1f} ms / {st.max():.2f} s"),
@@ -275,19 +278,26 @@ def main(argv=None):
                          f"{s['record_time']:.1f}",
                          f"{s['young'] / 1e6:.4g}", f"{s['poisson']:.4f}", f"{s['peak_stress_ratio']:.4f}",
                          f"{100 * s['peak_axial_strain']:.2f}", f"{s['max_lateral_error']:.1e}",
-                         f"{gs['wall_time'] / s['wall_time']:.1f}"])
+                         f"{s['wall_time'] - s['record_time']:.1f}",
+                         f"{gs['wall_time'] / (s['wall_time'] - s['record_time']):.1f}",
+                         f"{gem_elapsed / s['wall_time']:.1f}"])
     lines += ["## YADE DEM, same cell, same strain", "",
               C.md_table(["I", "rate [1/s]", "DEM steps", "wall [s]", "of which rows [s]", "E [MPa]", "ν",
                           "peak R", "at [%]",
-                          "max |σxx+σ3|/σ3", "GEM wall / DEM wall"], dem_rows), "",
+                          "max |σxx+σ3|/σ3", "solver [s]", "GEM solver / DEM solver",
+                          "GEM elapsed / DEM wall"], dem_rows), "",
               "'of which rows': reading the YADE scene for the curve's rows (contacts, stress, fabric; "
-              "yade_fe2.yadeio.cell_from_scene), part of the wall time as GEM's rows are of its.", "",
+              "yade_fe2.yadeio.cell_from_scene); 'solver': the wall time without them (the scene's set-up, "
+              "its consolidation and the DEM steps), compared with GEM's solver time (its rows are not in it "
+              "either); 'GEM elapsed / DEM wall': the two whole tests, rows and GEM's files included.", "",
               "Halving the rate: max relative change of σ1/σ3 up to the first peak of the slower run", "",
               C.md_table(["I", "I/2", "first peak (slower) at [%]", "R there", "max change"],
                          [[f"{h['fast']:.3g}", f"{h['slow']:.3g}", f"{100 * h['first_peak_strain']:.2f}",
                            f"{h['first_peak_ratio']:.4f}", f"{100 * h['max_change_to_peak']:.3f} %"] for h in halving]), "",
               f"Largest rate whose halving changes σ1/σ3 by < 1 % up to the first peak: I = {chosen}"
-              + (f" (DEM wall {runs[chosen]['summary']['wall_time']:.1f} s vs GEM {gs['wall_time']:.1f} s)" if chosen else ""), ""]
+              + (f" (DEM solver {runs[chosen]['summary']['wall_time'] - runs[chosen]['summary']['record_time']:.2f} s "
+                 f"vs GEM solver {gs['wall_time']:.2f} s; whole tests: DEM {runs[chosen]['summary']['wall_time']:.2f} s "
+                 f"vs GEM {gem_elapsed:.2f} s)" if chosen else ""), ""]
     lines += ["## Newton iteration vs one sparse factorization", "",
               "Mixed-control step of -1e-5 axial strain from the isotropic equilibrium; per iteration = "
               "(step time - time of a zero step) / iterations. `splu`: SciPy SuperLU (COLAMD) of the stick "
@@ -314,7 +324,7 @@ def main(argv=None):
     with open(os.path.join(C.RESULTS, name + ".md"), "w") as f:
         f.write(text + "\n")
     C.write_json({"build": build, "gem_summary": {k: v for k, v in gs.items() if k != "initial_tangent"}, "gem_steps": log,
-                  "gem_failure": failure, "dem": {str(I): runs[I]["summary"] for I in runs}, "halving": halving,
+                  "gem_failure": failure, "gem_elapsed": gem_elapsed, "dem": {str(I): runs[I]["summary"] for I in runs}, "halving": halving,
                   "rate_independent_I": chosen, "scaling": scale},
                  os.path.join(C.RESULTS, name + ".json"))
     return 0
