@@ -150,3 +150,38 @@ def test_points_follow_the_iterates_the_same_over_mpi(tmp_path):
                          capture_output=True, text=True, timeout=120, env=env)
     assert run.returncode == 0, run.stderr
     assert curve_without_wall_time(str(tmp_path / "serial")) == curve_without_wall_time(str(tmp_path / "mpi"))
+
+
+class Counting:
+    """A law whose trial depends on the trials before it since its last commit (a GEM cell's
+    trial starts from its last one); the law of point 5 fails on increments above 1e-3."""
+
+    def __init__(self, point):
+        self.point, self.trials, self.stress = point, 0, np.zeros(3)
+
+    def trial(self, dstrain):
+        if self.point == 5 and np.abs(dstrain).max() > 1e-3:
+            raise ConvergenceError("increment too large", residual=1.0)
+        self.trials += 1
+        return self.stress + np.asarray(dstrain) + self.trials, np.eye(3)
+
+    def commit(self):
+        self.trials = 0
+
+    def fields(self):
+        return {"trials": self.trials}
+
+
+def test_a_failing_point_leaves_every_partition_with_the_same_laws():
+    big, small = np.full((9, 3), 2e-3), np.full((9, 3), 5e-4)
+    serial = SerialPoints(Counting, 9)
+    with ProcessPoints(Counting, 9, workers=3) as procs:  # blocks 0-2, 3-5, 6-8
+        for pts in (serial, procs):
+            with pytest.raises(ConvergenceError, match="point 5: increment too large"):
+                pts.trial(big)
+        # every point but the failed one solved the failed trial, in whatever block it lives
+        assert np.array_equal(serial.fields()["trials"], procs.fields()["trials"])
+        assert list(serial.fields()["trials"]) == [1, 1, 1, 1, 1, 0, 1, 1, 1]
+        s1, c1 = serial.trial(small)
+        s2, c2 = procs.trial(small)
+    assert np.array_equal(s1, s2) and np.array_equal(c1, c2)

@@ -4,7 +4,8 @@ Points are independent within a Newton iteration. A point set *owns* its laws: t
 where they live (in the worker process or on the MPI rank) from a picklable factory
 ``factory(point_index) -> PointLaw``, and only strain increments go in and stresses and tangents
 come out. Every implementation gives bitwise the same results, because each law computes the
-same thing wherever it lives and the results are gathered in point order.
+same thing wherever it lives, every point solves every trial (also one in which another point
+fails) and the results are gathered in point order.
 
 The common interface (:class:`PointSet`)::
 
@@ -72,18 +73,23 @@ class _Block:
         return np.array([np.asarray(law.stress, float).reshape(3) for law in self.laws]).reshape(-1, 3)
 
     def trial(self, dstrain):
-        """``("ok", stress, tangent)`` or ``("error", point, message, residual)`` (first failure)."""
+        """``("ok", stress, tangent)`` or ``("error", point, message, residual)`` of the first
+        point that failed. Every point solves its trial, whatever failed before it: a law's next
+        trial can start from its last one (a GEM cell's does), so a point that skipped one would
+        go on differently in another partition of the points (serial, processes, MPI)."""
         m = len(self.laws)
         stress = np.empty((m, 3))
         tangent = np.empty((m, 3, 3))
+        failed = None
         for k, law in enumerate(self.laws):
             try:
                 s, c = law.trial(dstrain[k])
             except ConvergenceError as exc:
-                return ("error", int(self.indices[k]), str(exc), float(exc.residual))
+                failed = failed or ("error", int(self.indices[k]), str(exc), float(exc.residual))
+                continue
             stress[k] = s
             tangent[k] = c
-        return ("ok", stress, tangent)
+        return failed or ("ok", stress, tangent)
 
     def commit(self, _=None):
         for law in self.laws:
