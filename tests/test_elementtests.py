@@ -160,6 +160,33 @@ def test_resume_is_bitwise(cell50, tmp_path):
     assert without_wall_time(a) == without_wall_time(b)  # identical text: bitwise floats
 
 
+def test_checkpoints_at_the_interval_the_end_and_an_early_stop(cell50, tmp_path, monkeypatch):
+    written = []
+    save = elementtests._atomic_pickle
+    monkeypatch.setattr(elementtests, "_atomic_pickle", lambda obj, path: (written.append(obj["state"]["k"]),
+                                                                          save(obj, path)))
+    monkeypatch.setattr(elementtests, "CHECKPOINT_INTERVAL", 1e9)
+    kw = dict(axial_strain=0.006, steps=6)
+    elementtests.biaxial(cell50, out=str(tmp_path / "a"), **kw)
+    assert written == [0, 6]  # the start and the last step
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_3(row):
+        if row["step"] == 3:
+            raise Stop
+
+    written.clear()
+    with pytest.raises(Stop):
+        elementtests.biaxial(cell50, out=str(tmp_path / "b"), progress=stop_after_3, **kw)
+    assert written == [0, 3]  # the stop saves the last committed step
+    monkeypatch.setattr(elementtests, "CHECKPOINT_INTERVAL", 0.0)
+    written.clear()
+    elementtests.biaxial(cell50, out=str(tmp_path / "c"), **kw)
+    assert written == list(range(7))
+
+
 def test_resume_refuses_another_run(cell50, tmp_path):
     out = str(tmp_path)
     elementtests.biaxial(cell50, axial_strain=0.002, steps=2, out=out)

@@ -32,10 +32,13 @@ tangent admits a shear band, or None), its ``ellipticity_lost_gamma_max`` and ba
 ``band_angle_at_loss`` [deg, to the x axis], and for a biaxial test
 ``ellipticity_lost_axial_strain``.
 
-Checkpoints: with ``out`` given, after every step the :class:`GemCell` (pickled: bitwise-exact
-continuation) and the curve so far are written atomically to ``<out>/gem_<test>.ckpt``
-(temporary file + :func:`os.replace`); ``resume=True`` rewrites the CSV from the checkpoint and
-continues, giving the same rows as an uninterrupted run (wall times aside). A step that does not
+Checkpoints: with ``out`` given, the :class:`GemCell` (pickled: bitwise-exact continuation) and
+the curve so far are written atomically to ``<out>/gem_<test>.ckpt`` (temporary file, fsync,
+:func:`os.replace`) after a step once :data:`CHECKPOINT_INTERVAL` has passed since the last
+checkpoint, after the last step, and when the test stops early (a step that does not converge,
+an exception from ``progress``, Ctrl-C between steps); ``resume=True`` rewrites the CSV from the
+checkpoint and continues, giving the same rows as an uninterrupted run (wall times aside). A
+killed run loses at most the steps of that interval. A step that does not
 converge stops the test: the CSV, PNG and checkpoint hold the converged steps and
 :class:`~yade_fe2.errors.ConvergenceError` is raised saying at which step and strain; its
 ``result`` attribute is the partial result.
@@ -61,6 +64,9 @@ __all__ = ["biaxial", "consolidate", "shear", "strain_schedule", "drained_tangen
 
 #: Version of the checkpoint layout; a checkpoint of another version is refused.
 CHECKPOINT_VERSION = 1
+#: Seconds of steps between two checkpoints of a test (each costs a pickle and an fsync: 3.6 ms
+#: per step of a 200-grain test when written after every step, 0.36 s of its 2.5 s of solves).
+CHECKPOINT_INTERVAL = 1.0
 #: A consolidation step changes the pressure by at most this factor.
 CONSOLIDATION_RATIO = 1.25
 
@@ -328,14 +334,18 @@ class _Test:
                                dissipative_steps=0,
                                substeps=0, refreshes=0, step_time=st["wall"]))
         error = None
+        saved_k, saved_at = st["k"], time.perf_counter()
+        settled = True  # gem and st are the same committed step (a checkpoint may be written)
         try:
             while st["k"] < self.steps:
                 k = st["k"] + 1
                 de, mask, target = self.control(k, st)
                 t0 = time.perf_counter()
+                settled = False
                 try:
                     result = gem.step(de, mask, target)
                 except ConvergenceError as exc:
+                    settled = True  # the step was not committed
                     st["wall"] += time.perf_counter() - t0
                     where = self.describe(k)
                     error = ConvergenceError(
@@ -357,7 +367,10 @@ class _Test:
                 st["log"].append(log)
                 st["k"] = k
                 self.after_step(k, result, st)
-                self._checkpoint(gem, st)
+                settled = True
+                if k == self.steps or time.perf_counter() - saved_at >= CHECKPOINT_INTERVAL:
+                    self._checkpoint(gem, st)
+                    saved_k, saved_at = k, time.perf_counter()
                 if writer:
                     writer.write(row)
                 if self.progress:
@@ -366,6 +379,8 @@ class _Test:
                                        dissipative_steps=log["dissipative_steps"], substeps=log["substeps"],
                                        refreshes=log["refreshes"], step_time=dt))
         finally:
+            if settled and saved_k != st["k"]:
+                self._checkpoint(gem, st)
             if writer:
                 writer.close()
         out = self._finish(gem, st, resumed, error)
