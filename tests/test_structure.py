@@ -97,3 +97,18 @@ def test_empty_contacts():
 
 def test_module_doctest():
     assert doctest.testmod(structure).failed == 0
+
+
+def test_sum_of_outer_adds_in_row_order():
+    """The same bits on every machine: rows added one after the other, as plain Python floats
+    would (a BLAS product's order depends on the processor's kernel)."""
+    rng = np.random.default_rng(7)
+    a, b = rng.standard_normal((401, 2)), rng.standard_normal((401, 3))
+    s = structure.sum_of_outer(a, b)
+    for p in range(2):
+        for q in range(3):
+            acc = 0.0
+            for k in range(len(a)):
+                acc += float(a[k, p] * b[k, q])
+            assert s[p, q] == acc
+    assert np.allclose(s, a.T @ b, rtol=1e-12, atol=1e-12)

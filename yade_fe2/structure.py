@@ -26,7 +26,7 @@ import numpy as np
 
 __all__ = [
     "void_ratio", "load_bearing", "rattlers", "coordination", "fabric_tensor", "fabric_ratio",
-    "love_stress", "sliding_fraction", "indices",
+    "love_stress", "sum_of_outer", "sliding_fraction", "indices",
 ]
 
 
@@ -84,7 +84,7 @@ def fabric_tensor(cell):
     n = _normals(cell)[load_bearing(cell)]
     if len(n) == 0:
         return np.zeros((2, 2))
-    return n.T @ n / len(n)
+    return sum_of_outer(n, n) / len(n)
 
 
 def fabric_ratio(cell):
@@ -104,8 +104,16 @@ def love_stress(cell):
     n = l / np.linalg.norm(l, axis=1)[:, None]
     t = np.column_stack([-n[:, 1], n[:, 0]])
     f = c.fn[:, None] * n + c.ft[:, None] * t
-    s = f.T @ l / cell.volume
+    s = sum_of_outer(f, l) / cell.volume
     return np.array([s[0, 0], s[1, 1], 0.5 * (s[0, 1] + s[1, 0])])
+
+
+def sum_of_outer(a, b):
+    """``Σ_k a_k ⊗ b_k`` of rows ``a`` (M, p) and ``b`` (M, q), added in row order: the same bits
+    on every machine. ``a.T @ b`` is a BLAS product whose order of additions depends on the
+    processor (OpenBLAS picks its kernel at run time): a stress target computed that way
+    differed in its last bit between two machines, and the post-peak paths parted."""
+    return np.add.accumulate(a[:, :, None] * b[:, None, :], axis=0)[-1]
 
 
 def sliding_fraction(cell, rtol=1e-6):
