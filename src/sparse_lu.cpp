@@ -43,9 +43,9 @@ bool SparseLU::full_factor(const Matrix& A) {
     return rcond_fresh_ > 0.0;
 }
 
-bool SparseLU::factorize(const Matrix& A) {
+bool SparseLU::factorize(const Matrix& A, bool block) {
     ok_ = false;
-    by_block_ = block_.factorize(A);
+    by_block_ = block && block_.factorize(A);
     ok_ = by_block_ || klu_factorize(A);
     return ok_;
 }

@@ -23,8 +23,9 @@ public:
     SparseLU(const SparseLU&) = delete;
     SparseLU& operator=(const SparseLU&) = delete;
 
-    // Factorizes a compressed square matrix; false if it is numerically singular.
-    bool factorize(const Matrix& A);
+    // Factorizes a compressed square matrix; false if it is numerically singular. With
+    // `block` false, by KLU alone (partial pivoting: a matrix that is not a cell's stiffness).
+    bool factorize(const Matrix& A, bool block = true);
     // Solves A X = B for the last factorized A (every column of B).
     Eigen::MatrixXd solve(const Eigen::MatrixXd& B) const;
     // Whether the last factorization is BlockLU's (else KLU's).

@@ -185,3 +185,21 @@ def test_a_failing_point_leaves_every_partition_with_the_same_laws():
         s1, c1 = serial.trial(small)
         s2, c2 = procs.trial(small)
     assert np.array_equal(s1, s2) and np.array_equal(c1, c2)
+
+
+def test_the_same_bits_whatever_blas_kernel_runs(tmp_path):
+    """The macro solve (KLU) and residual norms do not go through BLAS: OpenBLAS's generic
+    kernel (Prescott) and the one it picks for this processor give the same run. With SciPy's
+    SuperLU and np.linalg.norm the stress of step 1 differed in its last bit."""
+    runs = []
+    for coretype in (None, "Prescott"):
+        out = str(tmp_path / (coretype or "native"))
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        env.pop("OPENBLAS_CORETYPE", None)
+        if coretype:
+            env["OPENBLAS_CORETYPE"] = coretype
+        run = subprocess.run([sys.executable, "-m", "yade_fe2", *ARGS, "--out", out], capture_output=True, text=True,
+                             timeout=120, env=env)
+        assert run.returncode == 0, run.stderr
+        runs.append(out)
+    assert_same_run(*runs)

@@ -15,13 +15,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from skfem import (Basis, BilinearForm, ElementQuad1, ElementQuad2, ElementQuadS2, ElementVector,
-                   FacetBasis, LinearForm, MeshQuad, MeshQuad2, condense, solve)
+                   FacetBasis, LinearForm, MeshQuad, MeshQuad2, condense)
 
+from .. import _core
 from ..errors import ConvergenceError, InputError
 from ..localization import Ellipticity, ellipticity
 
@@ -53,6 +53,30 @@ ELEMENTS = {
     "q8": (ElementQuadS2, 4),  # serendipity, 3×3 Gauss
     "q9": (ElementQuad2, 4),   # Lagrange biquadratic, 3×3 Gauss
 }
+
+
+def direct_solve(A, b):
+    """``A⁻¹ b`` for the condensed macro stiffness ``A`` (scipy.sparse) by SuiteSparse KLU
+    (AMD ordering, partial pivoting), through the core's sparse LU. Not SciPy's SuperLU: that
+    calls BLAS, whose OpenBLAS kernels differ by processor, so the same run took different
+    macro paths on two machines (a 2 × 4 Q8 run of the toy law differs in the last bits at its
+    first step between OpenBLAS's Haswell and Prescott kernels); KLU gives the same bits on
+    every machine. Raises :class:`ConvergenceError` where ``A`` is numerically singular."""
+    if A.shape[0] == 0:  # every degree of freedom prescribed
+        return np.zeros(0)
+    A = A.tocsc()
+    A.sort_indices()
+    try:
+        x, _ = _core.sparse_lu_solve(A, np.asarray(b, float).reshape(-1, 1), block=False)
+    except RuntimeError as exc:
+        raise ConvergenceError(f"the tangent stiffness is singular ({exc})") from None
+    return np.asarray(x).ravel()
+
+
+def norm(x):
+    """Euclidean norm of the array ``x`` by :func:`math.hypot`: the same bits on every machine
+    (``np.linalg.norm`` of a vector is a BLAS dot product, whose kernel the processor picks)."""
+    return math.hypot(*np.asarray(x, float).ravel())
 
 
 def voigt(grad):
@@ -620,16 +644,13 @@ class Solver:
     def _residual(fint, fext, free=None):
         r = fint - fext
         rf = r if free is None else r[free]
-        ref = max(np.linalg.norm(fint), np.linalg.norm(fext), 1e-300)
-        return float(np.linalg.norm(rf) / ref) if np.linalg.norm(rf) > 0 else 0.0
+        ref = max(norm(fint), norm(fext), 1e-300)
+        return float(norm(rf) / ref) if norm(rf) > 0 else 0.0
 
     def _linear_solve(self, K, rhs, x0):
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            try:
-                du = solve(*condense(K, rhs, x=x0, D=self._fixed))
-            except Exception as exc:  # singular matrix (scipy warns or raises)
-                raise ConvergenceError(f"the tangent stiffness is singular ({exc})") from None
+        A, b, du, free = condense(K, rhs, x=x0, D=self._fixed)
+        du = du.copy()
+        du[free] = direct_solve(A, b)
         if not np.all(np.isfinite(du)):
             raise ConvergenceError("the tangent stiffness is singular (non-finite solution)")
         return du
@@ -660,7 +681,7 @@ class Solver:
             return stress, tangent, fint, self._residual(fint, fext, self._free)
 
         def unbalanced(fint):
-            return float(np.linalg.norm((fint - fext)[self._free]))
+            return norm((fint - fext)[self._free])
 
         def newton_update(tangent, fint):
             """The next iterate from ``u`` and its state, by the backtracking line search."""
