@@ -645,7 +645,8 @@ class Solver:
         r = fint - fext
         rf = r if free is None else r[free]
         ref = max(norm(fint), norm(fext), 1e-300)
-        return float(norm(rf) / ref) if norm(rf) > 0 else 0.0
+        size = norm(rf)
+        return size / ref if size > 0 else 0.0
 
     def _linear_solve(self, K, rhs, x0):
         A, b, du, free = condense(K, rhs, x=x0, D=self._fixed)
