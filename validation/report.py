@@ -341,10 +341,13 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of the benchmark gave
     11.7–16.6× on the reduced problem and 0.49–0.92× over the whole path against the peer
     measured then (its reduced step took 9.1–24.9 s in different hours).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py, 11:52) takes 1.7× as long as the DEM
+  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.1× as long as the DEM
     curve of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up
-    to the peak): 5.4 s against 3.1 s (4.2 s against 2.9 s, 1.5×, at 06:30 on 6c04c55600; 4.5 s
-    against 1.8 s, 2.5×, at 04:06 on 92f401d57f; on d5cadb574f 2.0× and 1.6× in other hours).
+    to the peak), solver against solver: 2.30 s against 1.09 s on 2026-12-21 17:23 on another
+    machine (310e9b14cd; the whole tests, rows and files included, 3.48 s against 1.65 s). The
+    earlier figures compared GEM's solves with the DEM's time including its rows: 5.4 s against
+    3.1 s at 11:52 on the studies' machine (1.7×; 2.6× like with like), 4.2 s against 2.9 s,
+    1.5×, at 06:30 on 6c04c55600, 4.5 s against 1.8 s, 2.5×, at 04:06 on 92f401d57f.
     The counts are the same on all these builds (2845 iterations, 2651 pseudo-transient, 41111
     relaxation steps). GEM takes 0.33 s up to the first peak (2 %, 20 steps) and 5.1 s after
     it: past the peak every step meets rearrangements (481 relaxation steps and 33
