@@ -97,6 +97,14 @@ def read_curve(path):
     return {n: np.array([float(r[n]) for r in rows]) for n in NAMES}
 
 
+def _slope(x, y):
+    """Least-squares slope of ``y`` over ``x``, its sums added in order: the same bits on every
+    machine (``np.polyfit`` goes through LAPACK, whose OpenBLAS kernels differ by processor)."""
+    dx = x - np.add.accumulate(x)[-1] / len(x)
+    dy = y - np.add.accumulate(y)[-1] / len(y)
+    return float(np.add.accumulate(dx * dy)[-1] / np.add.accumulate(dx * dx)[-1])
+
+
 def biaxial_summary(curve, fit_strain=2.5e-4):
     """Figures of a drained biaxial curve (σ_xx held, ε_yy compressive).
 
@@ -117,8 +125,8 @@ def biaxial_summary(curve, fit_strain=2.5e-4):
     sel = np.abs(eyy) <= fit_strain
     if sel.sum() < 2:
         sel = np.arange(len(eyy)) < 2
-    young_2d = float(np.polyfit(eyy[sel], syy[sel], 1)[0])
-    poisson_2d = float(-np.polyfit(eyy[sel], exx[sel], 1)[0])
+    young_2d = _slope(eyy[sel], syy[sel])
+    poisson_2d = -_slope(eyy[sel], exx[sel])
     poisson = poisson_2d / (1.0 + poisson_2d)
     ratio = curve["stress_ratio"]
     k = int(np.nanargmax(ratio))

@@ -76,7 +76,7 @@ def affine_stiffness(cell):
                         (np.array([[0, 1.0], [1.0, 0]]), (0, 1))):
         du = l @ eps.T
         df = (m.kn * np.einsum("ij,ij->i", n, du))[:, None] * n + (m.kt * np.einsum("ij,ij->i", t, du))[:, None] * t
-        ds = df.T @ l / cell.volume
+        ds = structure.sum_of_outer(df, l) / cell.volume
         out.append(0.5 * (ds[i, j] + ds[j, i]))
     return np.array(out)
 
