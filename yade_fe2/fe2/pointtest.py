@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConvergenceError, InputError
+from .model import norm
 
 __all__ = ["drained_biaxial"]
 
@@ -38,13 +39,13 @@ def drained_biaxial(law, axial_strain, steps, tol=1e-12, max_iter=30):
         for it in range(1, max_iter + 1):
             stress, tangent = law.trial(d)
             r = stress[[0, 2]] - held
-            if np.linalg.norm(r) <= tol * max(np.linalg.norm(stress), 1e-300):
+            if norm(r) <= tol * max(norm(stress), 1e-300):
                 break
             d[[0, 2]] -= np.linalg.solve(tangent[np.ix_([0, 2], [0, 2])], r)
         else:
             raise ConvergenceError(
                 f"drained_biaxial: step {k} did not converge in {max_iter} iterations",
-                residual=float(np.linalg.norm(r)),
+                residual=norm(r),
             )
         law.commit()
         strain = strain + d
