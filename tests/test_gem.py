@@ -8,7 +8,7 @@ import pickle
 import numpy as np
 import pytest
 
-from yade_fe2 import ConvergenceError, InputError, Material
+from yade_fe2 import ConvergenceError, InputError, Material, _core
 from yade_fe2.cell import Cell
 from yade_fe2.gem import GemCell, SolverOptions, equilibrium_residual, unloaded_overlaps
 from yade_fe2.gem_law import GemLaw
@@ -599,3 +599,49 @@ def test_collapse_that_starts_near_equilibrium_settles_too():
     assert r.dissipative_steps > 0 and r.residual < 1e-8
     gem.commit()
     assert equilibrium_residual(gem.cell()) < 1e-8
+
+
+CREEP = os.path.join(os.path.dirname(__file__), "data", "creep200.npz")
+# The committed cell of Gauss point 16 of the 4 x 8 FE² biaxial test (φ = 25°, σ3 = 0.2 MPa,
+# load step 20, sub-step 1/64) and the strain increment it stalled under.
+CREEP_DE = [8.453381578294516e-08, -5.880932717506088e-08, 4.879395765128623e-08]
+
+
+def test_a_cut_step_gives_the_dissipative_relaxation_more_steps():
+    """A cell creeping at its limit: under a strain increment of 1e-7 neither the continuation
+    nor 20000 dissipative steps settle it (residual 2e-7), and halving the increment halves
+    the force that drives the creep, so it settles more slowly still. Each cut doubles the
+    dissipative steps a solve may take (as it does its iterations): 3 cuts settle it
+    (measured: 300000 dissipative steps in all, 8.5 s); with the steps held at 20000 they do
+    not (nor did 8 cuts in the FE² run: 7.6e-8). The settled state is checked independently."""
+    cell = Cell.load(CREEP)
+    base = SolverOptions()
+    budgets = []
+    solve = _core.GemCell.solve
+
+    def run(fixed):
+        def recording(core, de, mask, target, opts):
+            if fixed:
+                opts.path_steps = base.path_steps
+            budgets.append((opts.path_steps, opts.max_iter))
+            return solve(core, de, mask, target, opts)
+
+        _core.GemCell.solve = recording
+        try:
+            gem = GemCell(cell, SolverOptions(max_cuts=3))
+            return gem, gem.trial(CREEP_DE)
+        finally:
+            _core.GemCell.solve = solve
+
+    with pytest.raises(ConvergenceError):
+        run(fixed=True)
+    budgets.clear()
+    gem, r = run(fixed=False)
+    assert r.substeps > 1 and r.residual < 1e-8
+    assert all(p * base.max_iter == m * base.path_steps for p, m in budgets if m > 0)  # m = 0: a stress probe
+    assert max(p for p, _ in budgets) == 8 * base.path_steps
+    gem.commit()
+    settled = gem.cell()
+    assert equilibrium_residual(settled) < 1e-8
+    c = settled.contacts
+    assert np.all(np.abs(c.ft) <= settled.material.tan_phi * np.abs(c.fn) * (1 + 1e-12))

@@ -93,9 +93,11 @@ class SolverOptions:
         other path converges: used first, it made the 200-grain biaxial (seeds 1–3) 30 %
         faster but moved its pre-peak curve 0.5–0.9 % off YADE DEM at I = 2.5e-5 (0.2 % with
         the return mapping from the committed state), and FE² Newton stagnated at 1e-6 on the
-        path-to-path scatter of the cells.
+        path-to-path scatter of the cells. A cut step's solves get more (see ``max_cuts``).
     max_cuts : int
-        How many times a failing step may be halved (``2**max_cuts`` substeps at most).
+        How many times a failing step may be halved (``2**max_cuts`` substeps at most). After
+        ``k`` cuts a solve may take ``2**min(k, 4)`` times ``max_iter`` iterations and
+        ``path_steps`` dissipative steps.
     margin : float
         Candidate margin as a fraction of the mean grain diameter: every pair closer than this is
         a candidate; candidates are refreshed once grains may have closed it.
@@ -398,12 +400,18 @@ class GemCell:
         made at the committed state; otherwise the motion of earlier steps since they were made
         counts in it (27 % stretch on one FE² cell past the peak), and they are made again there.
 
-        After ``depth`` step cuts the iteration budget is ``2**depth`` times larger (at most 16
-        times): a cut that still fails usually starts from a state that must collapse to the
-        next stable one, a long pseudo-transient path whatever the increment.
+        After ``depth`` step cuts the iteration budget and the dissipative relaxation's steps
+        are ``2**depth`` times larger (at most 16 times): a cut that still fails usually starts
+        from a state that must collapse to the next stable one, a long path whatever the
+        increment. A cell creeping at its limit (a shear band's cell past the peak) is driven
+        by forces that shrink with the increment, so a smaller one settles more slowly: the
+        200-grain cell of ``tests/data/creep200.npz`` stalled at 7.6e-8 after 8 cuts with the
+        relaxation's steps fixed, and stopped the 4 × 8 FE² biaxial study at σ3 = 0.2 MPa at
+        4.85 % axial strain.
         """
         opts = self.options.core()
         opts.max_iter = self.options.max_iter * 2 ** min(depth, 4)
+        opts.path_steps = self.options.path_steps * 2 ** min(depth, 4)
         max_margin = self.options.max_margin * 2.0 * float(np.mean(self._core.radii))
         opts.max_closing = max_margin
         for _ in range(6):
