@@ -404,14 +404,15 @@ class GemCell:
         are ``2**depth`` times larger (at most 16 times): a cut that still fails usually starts
         from a state that must collapse to the next stable one, a long path whatever the
         increment. A cell creeping at its limit (a shear band's cell past the peak) is driven
-        by forces that shrink with the increment, so a smaller one settles more slowly: the
-        200-grain cell of ``tests/data/creep200.npz`` stalled at 7.6e-8 after 8 cuts with the
-        relaxation's steps fixed, and stopped the 4 × 8 FE² biaxial study at σ3 = 0.2 MPa at
-        4.85 % axial strain.
+        by forces that shrink with the increment, so a smaller one settles more slowly: with
+        the relaxation's steps fixed, the 200-grain cell of ``tests/data/creep200.npz`` stalled
+        at 7.6e-8 after 8 cuts in the 4 × 8 FE² biaxial study at σ3 = 0.2 MPa (starting from
+        its step's predictor) and stopped the run at 4.85 % axial strain.
         """
         opts = self.options.core()
-        opts.max_iter = self.options.max_iter * 2 ** min(depth, 4)
-        opts.path_steps = self.options.path_steps * 2 ** min(depth, 4)
+        budget = 2 ** min(depth, 4)
+        opts.max_iter = self.options.max_iter * budget
+        opts.path_steps = self.options.path_steps * budget
         max_margin = self.options.max_margin * 2.0 * float(np.mean(self._core.radii))
         opts.max_closing = max_margin
         for _ in range(6):
