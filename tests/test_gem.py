@@ -613,7 +613,8 @@ def test_a_cut_step_gives_the_dissipative_relaxation_more_steps():
     the force that drives the creep, so it settles more slowly still. Each cut doubles the
     dissipative steps a solve may take (as it does its iterations): 3 cuts settle it
     (measured: 300000 dissipative steps in all, 8.5 s); with the steps held at 20000 they do
-    not (nor did 8 cuts in the FE² run: 7.6e-8). The settled state is checked independently."""
+    not (nor did 8 cuts in the FE² run: 7.6e-8), and a cell whose relaxation used all its
+    steps says so and which option gives it more. The settled state is checked independently."""
     cell = Cell.load(CREEP)
     base = SolverOptions()
     budgets = []
@@ -636,6 +637,8 @@ def test_a_cut_step_gives_the_dissipative_relaxation_more_steps():
     with pytest.raises(ConvergenceError):
         run(fixed=True)
     budgets.clear()
+    with pytest.raises(ConvergenceError, match=r"used all its 2000 steps.*path_steps=N"):
+        GemCell(cell, SolverOptions(max_cuts=0, path_steps=2000)).trial(CREEP_DE)  # says what to do
     gem, r = run(fixed=False)
     assert r.substeps > 1 and r.residual < 1e-8
     assert all(p * base.max_iter == m * base.path_steps for p, m in budgets if m > 0)  # m = 0: a stress probe

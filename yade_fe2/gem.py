@@ -410,9 +410,8 @@ class GemCell:
         its step's predictor) and stopped the run at 4.85 % axial strain.
         """
         opts = self.options.core()
-        budget = 2 ** min(depth, 4)
-        opts.max_iter = self.options.max_iter * budget
-        opts.path_steps = self.options.path_steps * budget
+        opts.max_iter = self.options.max_iter * _cut_budget(depth)
+        opts.path_steps = self.options.path_steps * _cut_budget(depth)
         max_margin = self.options.max_margin * 2.0 * float(np.mean(self._core.radii))
         opts.max_closing = max_margin
         for _ in range(6):
@@ -440,10 +439,16 @@ class GemCell:
             result.strain_increment = result.strain_increment + np.array(core.strain_increment)
             return
         if depth >= self.options.max_cuts:
+            hint = "reduce the strain increment or loosen the tolerance"
+            budget = self.options.path_steps * _cut_budget(depth)
+            if budget and rep.dissipative_steps >= budget:
+                hint = (f"its dissipative relaxation used all its {budget} steps: a cell creeping "
+                        f"at its limit settles more slowly under a smaller increment, so give it more "
+                        f"(SolverOptions.path_steps, --cell-option path_steps=N) or {hint}")
             raise ConvergenceError(
                 f"GEM cell did not reach equilibrium: {rep.message} (relative unbalanced force "
                 f"{rep.residual:.3g}, stress residual {rep.stress_residual:.3g}) after "
-                f"{depth} step cuts; reduce the strain increment or loosen the tolerance",
+                f"{depth} step cuts; {hint}",
                 residual=rep.residual, state=self.cell(),
             )
         mid = 0.5 * (t0 + t1)
@@ -540,6 +545,12 @@ class GemCell:
             "fn": np.array(core.trial_fn), "ft": np.array(core.trial_ft),
             "i": p["i"], "j": p["j"], "shift": p["shift"],
         }
+
+
+def _cut_budget(depth):
+    """How many times its base budget of iterations and dissipative steps a solve gets after
+    ``depth`` step cuts (see :meth:`GemCell._solve_once`)."""
+    return 2 ** min(depth, 4)
 
 
 def _fresh(core):
