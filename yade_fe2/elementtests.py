@@ -368,7 +368,7 @@ class _Test:
                 st["k"] = k
                 self.after_step(k, result, st)
                 settled = True
-                if k == self.steps or time.perf_counter() - saved_at >= CHECKPOINT_INTERVAL:
+                if time.perf_counter() - saved_at >= CHECKPOINT_INTERVAL:
                     self._checkpoint(gem, st)
                     saved_k, saved_at = k, time.perf_counter()
                 if writer:
@@ -379,7 +379,7 @@ class _Test:
                                        dissipative_steps=log["dissipative_steps"], substeps=log["substeps"],
                                        refreshes=log["refreshes"], step_time=dt))
         finally:
-            if settled and saved_k != st["k"]:
+            if settled and saved_k != st["k"]:  # after the last step, or where the test stopped
                 self._checkpoint(gem, st)
             if writer:
                 writer.close()
