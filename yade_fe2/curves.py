@@ -91,10 +91,12 @@ class CurveWriter:
 
 
 def read_curve(path):
-    """Read a curve CSV into a dict of float arrays keyed by column name."""
+    """Read a curve CSV (an element test's, of :data:`NAMES`, or an FE² case's) into a dict of float
+    arrays keyed by its columns."""
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return {n: np.array([float(r[n]) for r in rows]) for n in NAMES}
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    return {n: np.array([float(r[n]) for r in rows]) for n in reader.fieldnames}
 
 
 def _slope(x, y):

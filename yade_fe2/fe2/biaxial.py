@@ -23,8 +23,6 @@ ellipticity, :mod:`yade_fe2.localization`) and the band angles; the summary of
 from __future__ import annotations
 
 import copy
-import glob
-import logging
 import math
 import os
 import re
@@ -35,15 +33,12 @@ import skfem
 
 from ..curves import CurveWriter, derived
 from ..errors import InputError
-from .driver import run_problem
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
 from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Model
-from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
+from .runner import cell_points, run_case, solver_summary
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
            "HyperbolicFactory", "GemFactory", "law_factory", "run_biaxial", "LAWS"]
-
-log = logging.getLogger("yade_fe2.fe2")
 
 LAWS = ("gem", "elastic", "toy")
 
@@ -157,6 +152,19 @@ class BiaxialCurve:
         row["residual"] = rec.residuals[-1] if rec.residuals else solver.initial_residual
         row["wall_time"] = rec.wall_time
         return row
+
+    def plot(self, plt):
+        """``curve.png``'s figure: the deviator and the volumetric strain against the axial strain."""
+        ey = -100 * np.array([r["eyy"] for r in self.rows])
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
+        a1.plot(ey, 1e-6 * np.array([r["q"] for r in self.rows]), "o-", ms=2)
+        a1.set_ylabel("deviator q = σ1 − σ3 [MPa]")
+        a2.plot(ey, 100 * np.array([r["ev"] for r in self.rows]), "o-", ms=2)
+        a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
+        a2.set_xlabel("axial strain −ε_y [%]")
+        for a in (a1, a2):
+            a.grid(True, alpha=0.3)
+        return fig
 
     def record(self, solver, rec):
         r = self.row(solver, rec)
@@ -318,21 +326,6 @@ def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_d
 
 
 # ------------------------------------------------------------------------------ the run
-def _cell_points(model, case, save_cells):
-    if save_cells in (None, "none", ""):
-        return []
-    if save_cells == "centre" or save_cells == "center":
-        return [model.nearest_point((0.5 * case.width, 0.5 * case.height))]
-    try:
-        pts = [int(v) for v in (save_cells.split(",") if isinstance(save_cells, str) else save_cells)]
-    except (TypeError, ValueError):
-        raise InputError(f"save_cells must be 'centre', 'none' or point indices, got {save_cells!r}") from None
-    bad = [p for p in pts if not 0 <= p < model.n_points]
-    if bad:
-        raise InputError(f"save_cells: points {bad} outside 0..{model.n_points - 1}")
-    return pts
-
-
 def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0,
                 heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
                 save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
@@ -404,81 +397,28 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         case = BiaxialCase(**case_kw)
     elif case_kw:
         raise InputError("give either case= or the case fields as keywords, not both")
-    if mode not in ("serial", "processes", "mpi"):
-        raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
     if factory is None:
         factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous,
                               friction_deg=friction_deg, cell_options=cell_options)
     elif cell_options:
         raise InputError("cell_options are for the named GEM law; give them to your factory instead")
-    law_desc = repr(factory)
     model, top = biaxial_model(case)
-    cells = _cell_points(model, case, save_cells)
-    checkpoint = os.path.join(out, "checkpoint.pkl")
-    is_root = True
-    if mode == "mpi":
-        if comm is None:
-            from mpi4py import MPI
-
-            comm = MPI.COMM_WORLD
-        is_root = comm.Get_rank() == 0
-    if is_root:
-        os.makedirs(out, exist_ok=True)
-        for stale in glob.glob(os.path.join(out, "*.tmp[0-9]*")) + glob.glob(os.path.join(out, "vtk", "*.tmp[0-9]*")):
-            os.remove(stale)  # left by a killed run (files are written to a temporary and renamed)
-        if os.path.exists(checkpoint) and not (resume or overwrite):
-            raise InputError(f"{out!r} already holds a run (checkpoint.pkl); pass --resume to continue "
-                             "it, --overwrite to start again, or choose another output folder")
-    config = {"case": asdict(case), "law": law_desc, "tol": tol, "max_iter": max_iter,
-              "max_cutbacks": max_cutbacks, "follow_tol": follow_tol, "model": model.describe()}
-    if accept_tol is not None:
-        config["accept_tol"] = accept_tol
-    if last_follow_tol != LAST_FOLLOW_TOL:
-        # only then: a run stopped before this limit existed resumes as if it had had it (see Solver)
-        config["last_follow_tol"] = last_follow_tol
-    if line_search != LINE_SEARCH:
-        config["line_search"] = line_search  # likewise
-    if collapse_jump != COLLAPSE_JUMP:
-        config["collapse_jump"] = collapse_jump  # likewise
-    if last_follow_iter is not None:
-        config["last_follow_iter"] = last_follow_iter  # likewise
-    if max_strain_change != MAX_STRAIN_CHANGE:
-        config["max_strain_change"] = max_strain_change  # likewise
-    if grow_after is not None:
-        config["grow_after"] = grow_after  # likewise
+    cells = cell_points(model, {"centre": (0.5 * case.width, 0.5 * case.height)}, save_cells)
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
-    localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
-
-    def observers(points):
-        obs = [curve, localization]
-        if vtk:
-            obs.append(VtkSeries(out, model))
-        if hdf5:
-            obs.append(Hdf5Results(os.path.join(out, "results.h5"), model, config, curve))
-        if plots:
-            every = plot_every or max(1, case.steps // 10)
-            obs.append(Plots(out, model, curve, every=every))
-        if cells:
-            obs.append(CellSnapshots(os.path.join(out, "cells"), points, cells))
-        return obs
-
-    if is_root and hasattr(factory, "prepare") and not (resume and os.path.exists(checkpoint)):
-        factory.prepare()
-    solver = run_problem(model, factory, case.steps, mode=mode, workers=workers, checkpoint=checkpoint,
-                         resume=resume, config=config, observers=observers, tol=tol,
-                         max_iter=max_iter, max_cutbacks=max_cutbacks, progress=progress, comm=comm,
-                         accept_tol=accept_tol, follow_tol=follow_tol,
-                         last_follow_tol=last_follow_tol, line_search=line_search,
-                         collapse_jump=collapse_jump, last_follow_iter=last_follow_iter,
-                         max_strain_change=max_strain_change, grow_after=grow_after)
-    if solver is None:
+    done = run_case(out, model, factory, case.steps, curve, {"case": asdict(case), "law": repr(factory)},
+                    cells=cells, mode=mode, workers=workers, resume=resume, overwrite=overwrite, vtk=vtk,
+                    hdf5=hdf5, plots=plots, plot_every=plot_every, progress=progress, comm=comm, tol=tol,
+                    max_iter=max_iter, max_cutbacks=max_cutbacks, accept_tol=accept_tol, follow_tol=follow_tol,
+                    last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump,
+                    last_follow_iter=last_follow_iter, max_strain_change=max_strain_change,
+                    grow_after=grow_after)
+    if done is None:
         return None
+    solver, localization = done
     rows = curve.rows
     q = np.array([r["q"] for r in rows])
     k = int(np.argmax(q))
-    loss = localization.first_loss()
-    slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
-    first_slack = next((s for s, n in slack if n), None)
+    counts = solver_summary(solver, localization, model)
 
     def axial_strain_at(step):
         return None if step is None else float(-next(r["eyy"] for r in rows if r["step"] == step))
@@ -492,28 +432,8 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         "wall_time": float(rows[-1]["wall_time"]),
         "newton_iterations": int(sum(r["iterations"] for r in rows)),
         "steps": case.steps,
-        "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
-        "loose_steps": solver.loose_steps,
-        "followed_steps": solver.followed_steps,
-        "last_followed_steps": solver.last_followed_steps,
-        "backtracks": solver.backtracks,
-        "capped_corrections": solver.capped_corrections,
-        "regrown_substeps": solver.regrown_substeps,
-        # sub-steps followed because a cell collapsed, and the points whose cells did (Solver)
-        "collapse_steps": solver.collapse_steps,
-        "collapsed_points": sorted({k for r in solver.records for k in r.get("collapsed_points", ())}),
-        "points": model.n_points,
-        "elements": model.n_elements,
-        "initial_residual": float(solver.initial_residual),
-        "resumed": bool(solver.resumed),
+        **counts,
         "cells_saved": cells,
-        # first step where a point's tangent admits a shear band (None: none did)
-        "ellipticity_lost_step": None if loss is None else int(loss["step"]),
-        "ellipticity_lost_axial_strain": axial_strain_at(None if loss is None else loss["step"]),
-        "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
-        "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
-        # Gauss points whose tangent is zero (GEM cells come apart; Solver warns of them)
-        "no_stiffness_steps": sum(1 for _, n in slack if n),
-        "max_no_stiffness_points": max((n for _, n in slack), default=0),
-        "no_stiffness_first_axial_strain": axial_strain_at(first_slack),
+        "ellipticity_lost_axial_strain": axial_strain_at(counts["ellipticity_lost_step"]),
+        "no_stiffness_first_axial_strain": axial_strain_at(counts["no_stiffness_first_step"]),
     }

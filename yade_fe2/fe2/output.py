@@ -294,8 +294,8 @@ class Hdf5Results:
 
 # ------------------------------------------------------------------------------ PNG
 class Plots:
-    """PNG figures, redrawn every ``every`` steps and at the end: ``curve.png`` (from
-    ``curve.rows``, if a curve is given), ``mesh.png`` (deformed mesh, displacements ×
+    """PNG figures, redrawn every ``every`` steps and at the end: ``curve.png`` (the figure of
+    ``curve.plot(plt)``, if a curve with rows is given), ``mesh.png`` (deformed mesh, displacements ×
     ``scale``), ``gamma_max.png`` (element maximum shear strain on the deformed mesh) and
     ``ellipticity.png`` (element mean of the ellipticity indicator: blue elliptic, red where the
     cells' tangents admit a band)."""
@@ -337,16 +337,7 @@ class Plots:
         from matplotlib.collections import PolyCollection
 
         if self.curve is not None and self.curve.rows:
-            rows = self.curve.rows
-            ey = -100 * np.array([r["eyy"] for r in rows])
-            fig, (a1, a2) = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
-            a1.plot(ey, 1e-6 * np.array([r["q"] for r in rows]), "o-", ms=2)
-            a1.set_ylabel("deviator q = σ1 − σ3 [MPa]")
-            a2.plot(ey, 100 * np.array([r["ev"] for r in rows]), "o-", ms=2)
-            a2.set_ylabel("ε_v = 1 − V/V0 [%] (contraction +)")
-            a2.set_xlabel("axial strain −ε_y [%]")
-            for a in (a1, a2):
-                a.grid(True, alpha=0.3)
+            fig = self.curve.plot(plt)
             fig.tight_layout()
             fig.savefig(self._tmp("curve.png"), dpi=120)
             plt.close(fig)
@@ -358,8 +349,10 @@ class Plots:
                  "max shear strain γ_max [%]", "viridis", None),
                 ("ellipticity.png", element_means(self.model, q["ellipticity"]),
                  "ellipticity min det Q / max |det Q| (≤ 0: band possible)", "RdBu", (-1.0, 1.0)))
+        span = np.ptp(self._locs, axis=0)
+        size = (4, 6) if span[1] >= span[0] else (7, 4)
         for fname, values, label, cmap, limits in maps:
-            fig, ax = plt.subplots(figsize=(4, 6))
+            fig, ax = plt.subplots(figsize=size)
             ref = PolyCollection(self._outline(np.zeros_like(rec.u)), facecolors="none", edgecolors="0.8", linewidths=0.5)
             ax.add_collection(ref)
             style = {"facecolors": "none"} if values is None else {}

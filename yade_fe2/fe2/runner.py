@@ -1,0 +1,141 @@
+"""What every ready FE² case shares: its output folder, run configuration, observers (curve,
+localization, VTK, HDF5, PNG, cell snapshots), the solve and the summary of the solver's counts.
+
+A case (:mod:`.biaxial`, :mod:`.footing`) builds its :class:`~yade_fe2.fe2.model.Model`, its
+curve observer and its named Gauss points, then calls :func:`run_case`.
+"""
+from __future__ import annotations
+
+import glob
+import os
+
+from ..errors import InputError
+from .driver import run_problem
+from .model import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE
+from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
+
+__all__ = ["SOLVER_DEFAULTS", "cell_points", "run_case", "solver_summary"]
+
+#: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.model.Solver`, with
+#: their defaults.
+SOLVER_DEFAULTS = {
+    "tol": 1e-6, "max_iter": 20, "max_cutbacks": 6, "accept_tol": None, "follow_tol": FOLLOW_TOL,
+    "last_follow_tol": LAST_FOLLOW_TOL, "line_search": LINE_SEARCH, "collapse_jump": COLLAPSE_JUMP,
+    "last_follow_iter": None, "max_strain_change": MAX_STRAIN_CHANGE, "grow_after": None,
+}
+
+#: Solver settings that enter a run's configuration (compared on resume) only where they differ
+#: from their defaults, so that a run stopped before the setting existed resumes as if it had had
+#: it (see :class:`~yade_fe2.fe2.model.Solver`).
+_CONFIG_IF_CHANGED = ("last_follow_tol", "line_search", "collapse_jump", "last_follow_iter",
+                      "max_strain_change", "grow_after")
+
+
+def cell_points(model, named, save_cells):
+    """Gauss points whose cell is saved every step: ``save_cells`` is ``"none"``, a name of
+    ``named`` (a dict ``name -> (x, y)``: the point nearest it) or point indices."""
+    if save_cells in (None, "none", ""):
+        return []
+    key = "centre" if save_cells == "center" else save_cells
+    if isinstance(key, str) and key in named:
+        return [model.nearest_point(named[key])]
+    try:
+        pts = [int(v) for v in (save_cells.split(",") if isinstance(save_cells, str) else save_cells)]
+    except (TypeError, ValueError):
+        names = ", ".join(f"'{n}'" for n in named)
+        raise InputError(f"save_cells must be {names}, 'none' or point indices, got {save_cells!r}") from None
+    bad = [p for p in pts if not 0 <= p < model.n_points]
+    if bad:
+        raise InputError(f"save_cells: points {bad} outside 0..{model.n_points - 1}")
+    return pts
+
+
+def run_case(out, model, factory, steps, curve, config, *, cells=(), mode="serial", workers=1, resume=False,
+             overwrite=False, vtk=True, hdf5=True, plots=True, plot_every=None, progress=None, comm=None,
+             **solver):
+    """Solve ``model`` with the point laws of ``factory`` in ``steps`` load steps, writing to ``out``.
+
+    ``curve`` is the case's curve observer (``rows``, and ``plot(plt)`` for ``curve.png``);
+    ``config`` the case's parameters, compared on resume (the solver settings are added to it);
+    ``cells`` the Gauss points whose cells are saved; ``solver`` the keywords of
+    :data:`SOLVER_DEFAULTS`. Returns ``(solver, localization)``, or None on MPI ranks other than 0.
+    """
+    unknown = set(solver) - set(SOLVER_DEFAULTS)
+    if unknown:
+        raise TypeError(f"run_case() got unknown solver keywords {sorted(unknown)}")
+    kw = dict(SOLVER_DEFAULTS, **solver)
+    if mode not in ("serial", "processes", "mpi"):
+        raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
+    checkpoint = os.path.join(out, "checkpoint.pkl")
+    is_root = True
+    if mode == "mpi":
+        if comm is None:
+            from mpi4py import MPI
+
+            comm = MPI.COMM_WORLD
+        is_root = comm.Get_rank() == 0
+    if is_root:
+        os.makedirs(out, exist_ok=True)
+        for stale in glob.glob(os.path.join(out, "*.tmp[0-9]*")) + glob.glob(os.path.join(out, "vtk", "*.tmp[0-9]*")):
+            os.remove(stale)  # left by a killed run (files are written to a temporary and renamed)
+        if os.path.exists(checkpoint) and not (resume or overwrite):
+            raise InputError(f"{out!r} already holds a run (checkpoint.pkl); pass --resume to continue "
+                             "it, --overwrite to start again, or choose another output folder")
+    config = dict(config, tol=kw["tol"], max_iter=kw["max_iter"], max_cutbacks=kw["max_cutbacks"],
+                  follow_tol=kw["follow_tol"], model=model.describe())
+    if kw["accept_tol"] is not None:
+        config["accept_tol"] = kw["accept_tol"]
+    for name in _CONFIG_IF_CHANGED:
+        if kw[name] != SOLVER_DEFAULTS[name]:
+            config[name] = kw[name]
+    localization = LocalizationLog(os.path.join(out, "localization.csv"), model)
+    cells = list(cells)
+
+    def observers(points):
+        obs = [curve, localization]
+        if vtk:
+            obs.append(VtkSeries(out, model))
+        if hdf5:
+            obs.append(Hdf5Results(os.path.join(out, "results.h5"), model, config, curve))
+        if plots:
+            obs.append(Plots(out, model, curve, every=plot_every or max(1, steps // 10)))
+        if cells:
+            obs.append(CellSnapshots(os.path.join(out, "cells"), points, cells))
+        return obs
+
+    if is_root and hasattr(factory, "prepare") and not (resume and os.path.exists(checkpoint)):
+        factory.prepare()
+    solved = run_problem(model, factory, steps, mode=mode, workers=workers, checkpoint=checkpoint,
+                         resume=resume, config=config, observers=observers, progress=progress, comm=comm, **kw)
+    return None if solved is None else (solved, localization)
+
+
+def solver_summary(solver, localization, model):
+    """The counts every case's summary reports: cut-backs, followed and collapse steps, capped
+    corrections, loss of ellipticity, points without stiffness (cells come apart)."""
+    loss = localization.first_loss()
+    slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
+    return {
+        "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
+        "loose_steps": solver.loose_steps,
+        "followed_steps": solver.followed_steps,
+        "last_followed_steps": solver.last_followed_steps,
+        "backtracks": solver.backtracks,
+        "capped_corrections": solver.capped_corrections,
+        "regrown_substeps": solver.regrown_substeps,
+        # sub-steps followed because a cell collapsed, and the points whose cells did (Solver)
+        "collapse_steps": solver.collapse_steps,
+        "collapsed_points": sorted({k for r in solver.records for k in r.get("collapsed_points", ())}),
+        "points": model.n_points,
+        "elements": model.n_elements,
+        "initial_residual": float(solver.initial_residual),
+        "resumed": bool(solver.resumed),
+        # first step where a point's tangent admits a shear band (None: none did)
+        "ellipticity_lost_step": None if loss is None else int(loss["step"]),
+        "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
+        "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
+        # Gauss points whose tangent is zero (GEM cells come apart; Solver warns of them)
+        "no_stiffness_steps": sum(1 for _, n in slack if n),
+        "max_no_stiffness_points": max((n for _, n in slack), default=0),
+        "no_stiffness_first_step": next((s for s, n in slack if n), None),
+    }
