@@ -63,3 +63,21 @@ def test_fe2_biaxial_batch_runs_one_job_a_line(tmp_path):
         assert os.path.exists(out / name / "mesh.pvd") and os.path.exists(out / name / "curve.png")
         peaks[name] = summary["peak_deviator"]
     assert 0 < peaks["s1"] < peaks["s2"]  # pressure dependence of the toy law's strength
+
+
+def test_fe2_footing_batch_runs_one_job_a_line(tmp_path):
+    out = tmp_path / "runs"
+    table = ("description surcharge law mesh steps settlement outDir\n"
+             f"p1 1e5 'toy' '3x2' 2 0.02 '{out}'\n"
+             f"p2 2e5 'toy' '3x2' 2 0.02 '{out}'\n")
+    yade_batch(tmp_path, table, "fe2_footing.py")
+    pressure = {}
+    for name in ("p1", "p2"):
+        summaries = glob.glob(str(out / name / "summary.*.json"))
+        assert len(summaries) == 1, f"no summary for job {name}"
+        summary = json.load(open(summaries[0]))
+        rows = open(out / name / "curve.csv").read().splitlines()
+        assert len(rows) == 1 + 3 and summary["steps"] == 2  # header, the initial state, 2 steps
+        assert os.path.exists(out / name / "mesh.pvd") and os.path.exists(out / name / "curve.png")
+        pressure[name] = summary["peak_footing_pressure"]
+    assert 1e5 < pressure["p1"] < pressure["p2"]  # the surcharge's pressure plus the toy law's response

@@ -1,4 +1,5 @@
-"""``yade-fe2 fe2 biaxial``: the FE² biaxial test of the paper (§5) with GEM cells or a test law.
+"""``yade-fe2 fe2 biaxial``: the FE² biaxial test of the paper (§5), and ``yade-fe2 fe2 footing``:
+a rigid strip footing pushed into a layer under a surcharge; GEM cells or a test law.
 
 Examples::
 
@@ -6,6 +7,7 @@ Examples::
     yade-fe2 fe2 biaxial --law toy --steps 20 --out out/toy --json
     mpirun -n 4 yade-fe2 fe2 biaxial --mpi --law gem --out out/mpi
     yade-fe2 fe2 biaxial ... --out out/b02 --resume        # continue after a crash
+    yade-fe2 fe2 footing --surcharge 2e5 --settlement 0.05 --mesh 6x4 --grains 50 --workers 2 --out out/f
 """
 import logging
 import os
@@ -29,8 +31,30 @@ def add_parser(sub):
     g.add_argument("--width", type=float, default=0.05, help="specimen width [m] (default 0.05)")
     g.add_argument("--height", type=float, default=0.10, help="specimen height [m] (default 0.10)")
     g.add_argument("--smooth", action="store_true", help="smooth platens (default: rough, laterally fixed)")
+    _add_common(b, mesh="4x8")
+    f = cases.add_parser("footing", help="rigid strip footing pushed into a layer under a surcharge",
+                         description="FE² strip footing (half of it, by symmetry): a rigid footing of half-width "
+                                     "B on a weightless layer, pushed down by settlement x B, the surcharge on "
+                                     "the rest of the surface, the cells starting at its isotropic pressure; "
+                                     "symmetry plane and far side on rollers, base fixed, rough footing unless "
+                                     "--smooth. Curve: footing pressure q (compression positive) against s/B.")
+    g = f.add_argument_group("problem")
+    g.add_argument("--surcharge", type=float, default=2e5,
+                   help="surcharge p0 on the surface beside the footing, and the cells' initial pressure [Pa] "
+                        "(default 2e5)")
+    g.add_argument("--settlement", type=float, default=0.05,
+                   help="final settlement over the footing's half-width, s/B (default 0.05)")
+    g.add_argument("--steps", type=int, default=20, help="number of load steps (default 20)")
+    g.add_argument("--half-width", type=float, default=0.01, help="the footing's half-width B [m] (default 0.01)")
+    g.add_argument("--width", type=float, default=0.06, help="the layer's half-width [m] (default 0.06)")
+    g.add_argument("--depth", type=float, default=0.04, help="the layer's depth [m] (default 0.04)")
+    g.add_argument("--smooth", action="store_true", help="smooth footing (default: rough, laterally fixed)")
+    _add_common(f, mesh="6x4", save_cells="edge", cells_help="edge (nearest the footing's edge), centre, none or i,j,k")
+
+
+def _add_common(b, mesh, save_cells="centre", cells_help="centre, none or i,j,k"):
     g = b.add_argument_group("discretisation and material")
-    g.add_argument("--mesh", default="4x8", help="elements across x height, NXxNY (default 4x8)")
+    g.add_argument("--mesh", default=mesh, help=f"elements across x height, NXxNY (default {mesh})")
     g.add_argument("--element", default="q4", help="q4 (bilinear), q8 (serendipity) or q9 (biquadratic); default q4")
     g.add_argument("--law", default="gem", help="gem (GEM cells), elastic or toy (nonlinear elastic test law); default gem")
     g.add_argument("--grains", type=int, default=200, help="grains per GEM cell (default 200)")
@@ -75,7 +99,7 @@ def add_parser(sub):
     g.add_argument("--out", required=True, help="output folder")
     g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl (fresh start if none)")
     g.add_argument("--overwrite", action="store_true", help="start afresh even if OUT holds a run")
-    g.add_argument("--save-cells", default="centre", help="Gauss points whose cell is saved every step: centre, none or i,j,k")
+    g.add_argument("--save-cells", default=save_cells, help=f"Gauss points whose cell is saved every step: {cells_help}")
     g.add_argument("--plot-every", type=int, default=None, help="redraw the PNGs every N steps (default steps/10)")
     g.add_argument("--no-vtk", action="store_true", help="do not write the VTK series")
     g.add_argument("--no-hdf5", action="store_true", help="do not write results.h5")
@@ -104,9 +128,21 @@ def _progress_bar(steps, enabled):
     return report, bar.close
 
 
-def run(args):
+def _case_kwargs(args):
+    """The case's own arguments: ``(run function, keywords)``."""
+    if args.case == "footing":
+        from ..fe2.footing import run_footing
+
+        return run_footing, dict(surcharge=args.surcharge, settlement=args.settlement, half_width=args.half_width,
+                                 width=args.width, depth=args.depth)
     from ..fe2.biaxial import run_biaxial
 
+    return run_biaxial, dict(sigma3=args.sigma3, axial_strain=args.axial_strain, width=args.width,
+                             height=args.height)
+
+
+def run(args):
+    solve, case_kw = _case_kwargs(args)
     cell_options = None
     if args.cell_option:
         from ..gem import SolverOptions
@@ -134,9 +170,8 @@ def run(args):
         logger.setLevel(logging.INFO)
     progress, close = _progress_bar(args.steps, root and not args.quiet)
     try:
-        summary = run_biaxial(
-            args.out, sigma3=args.sigma3, axial_strain=args.axial_strain, steps=args.steps,
-            mesh=args.mesh, element=args.element, width=args.width, height=args.height,
+        summary = solve(
+            args.out, **case_kw, steps=args.steps, mesh=args.mesh, element=args.element,
             smooth=args.smooth, law=args.law, grains=args.grains, seed=args.seed, friction_deg=args.friction,
             heterogeneous=args.heterogeneous, cell_options=cell_options, mode=mode, workers=args.workers, resume=args.resume,
             overwrite=args.overwrite, save_cells=args.save_cells, vtk=not args.no_vtk,
@@ -161,20 +196,28 @@ def run(args):
         args.json = False
         return {}
     if not args.json:
-        print(f"peak deviator {summary['peak_deviator'] / 1e6:.4g} MPa at axial strain "
-              f"{100 * summary['axial_strain_at_peak']:.3g} %, {summary['newton_iterations']} Newton "
-              f"iterations, {summary['wall_time']:.1f} s; outputs in {args.out}")
+        if args.case == "footing":
+            print(f"peak footing pressure {summary['peak_footing_pressure'] / 1e6:.4g} MPa "
+                  f"({summary['peak_pressure_ratio']:.4g} x the surcharge) at s/B = "
+                  f"{100 * summary['settlement_ratio_at_peak']:.3g} %, {summary['newton_iterations']} Newton "
+                  f"iterations, {summary['wall_time']:.1f} s; outputs in {args.out}")
+            where, lost, slack = "s/B", "ellipticity_lost_settlement_ratio", "no_stiffness_first_settlement_ratio"
+        else:
+            print(f"peak deviator {summary['peak_deviator'] / 1e6:.4g} MPa at axial strain "
+                  f"{100 * summary['axial_strain_at_peak']:.3g} %, {summary['newton_iterations']} Newton "
+                  f"iterations, {summary['wall_time']:.1f} s; outputs in {args.out}")
+            where, lost, slack = "axial strain", "ellipticity_lost_axial_strain", "no_stiffness_first_axial_strain"
         if summary["ellipticity_lost_step"] is None:
             print("no Gauss point's tangent lost ellipticity (no shear band is admitted)")
         else:
-            print(f"first loss of ellipticity at step {summary['ellipticity_lost_step']} (axial strain "
-                  f"{100 * summary['ellipticity_lost_axial_strain']:.3g} %), band at "
+            print(f"first loss of ellipticity at step {summary['ellipticity_lost_step']} ({where} "
+                  f"{100 * summary[lost]:.3g} %), band at "
                   f"{summary['band_angle_at_loss']:.1f}° to the horizontal; at most "
-                  f"{100 * summary['max_lost_fraction']:.0f} % of the specimen lost it")
+                  f"{100 * summary['max_lost_fraction']:.0f} % of the model lost it")
         if summary["no_stiffness_steps"]:
             print(f"Gauss points without stiffness (cells come apart) in {summary['no_stiffness_steps']} steps, "
-                  f"at most {summary['max_no_stiffness_points']} at a time, first at axial strain "
-                  f"{100 * summary['no_stiffness_first_axial_strain']:.3g} %")
+                  f"at most {summary['max_no_stiffness_points']} at a time, first at {where} "
+                  f"{100 * summary[slack]:.3g} %")
         if summary["collapse_steps"]:
             print(f"cells collapsed at Gauss point(s) {', '.join(map(str, summary['collapsed_points']))}: "
                   f"followed in {summary['collapse_steps']} sub-steps at the smallest step size")
