@@ -150,3 +150,25 @@ def test_fe2_trial_profile_classes_every_cell_trial(tmp_path):
     assert sum(r["ms_total"] for r in routes.values() if r["trials"]) == pytest.approx(1e3 * res["cell_time"])
     assert 0 < res["cell_time"] < sum(res["step_times"])
     assert os.path.exists(tmp_path / "fe2_trial_profile.md")
+
+
+def test_footing_study_places_fe2_against_prandtl(tmp_path):
+    """Quick footing study (3x2 mesh, 30-grain cells, s/B = 0.05 in 5 steps): the footing pressure
+    grows with the settlement and stays below the limit load at 5 % of B, and the reference N_q
+    is Prandtl's for the cell's own peak friction angle."""
+    import math
+
+    import footing_study
+
+    from yade_fe2.fe2.footing import prandtl_nq
+
+    res = footing_study.main(["--quick", "--workers", "1", "--results", str(tmp_path)])
+    run = res["runs"]["3x2"]
+    assert run["failure"] is None and run["steps_done"] == 5
+    assert 1.5 < run["max_pressure_ratio"] == run["pressure_ratio_at"]["0.05"]
+    (ref,) = res["references"].values()
+    r = res["cell_peak_stress_ratio"]
+    assert ref["phi_deg"] == pytest.approx(math.degrees(math.asin((r - 1) / (r + 1))), rel=1e-12)
+    assert ref["Nq"] == pytest.approx(prandtl_nq(ref["phi_deg"]), rel=1e-12)
+    assert run["max_pressure_ratio"] < ref["Nq"]            # 5 % of B is far from the limit load
+    assert os.path.exists(os.path.join(res["results"], "curves.png"))

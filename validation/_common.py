@@ -343,13 +343,20 @@ def _curve_steps(out):
 
 def fe2_biaxial_run(out, factory, **kw):
     """One resumable FE² biaxial run (``yade_fe2.fe2.run_biaxial(out, factory=factory, **kw)``)
-    for the FE² studies. A run that stops with ``ConvergenceError`` stays stopped: the error is
+    for the FE² studies: :func:`fe2_case_run` of ``run_biaxial``."""
+    from yade_fe2.fe2 import run_biaxial
+
+    return fe2_case_run(out, factory, run_biaxial, **kw)
+
+
+def fe2_case_run(out, factory, run, **kw):
+    """One resumable run of a ready FE² case (``run(out, factory=factory, **kw)``: ``run_biaxial``,
+    ``run_footing``). A run that stops with ``ConvergenceError`` stays stopped: the error is
     kept in ``out/failed.json`` and its converged rows are used. The GEM build that made each
     stretch of steps is appended to ``out/builds.json`` (see :func:`fe2_builds`). Returns
     ``(curve, failure)``."""
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
-    from yade_fe2.fe2 import run_biaxial
 
     failed = os.path.join(out, "failed.json")
     failure = None
@@ -359,8 +366,8 @@ def fe2_biaxial_run(out, factory, **kw):
     else:
         first = _curve_steps(out)
         try:
-            run_biaxial(out, factory=factory, resume=True,
-                        progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
+            run(out, factory=factory, resume=True,
+                progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
         except ConvergenceError as exc:
             failure = str(exc)
             log(f"  stopped: {failure}")

@@ -10,7 +10,7 @@ ours with the difference and its cause. The results of the longer studies (gem_v
 bench_cell.py, bench_fe2.py (also with the cells' solver options restart_first=false and
 path_first=true), fe2_trial_profile.py (also on the whole path, with and without them),
 grow_after_study.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
-specimen_dem_study.py: :data:`EXISTING`) are included
+specimen_dem_study.py, footing_study.py: :data:`EXISTING`) are included
 by reference; ``--all`` reruns them first (hours). ``--quick --all`` reruns every one of them in
 its own ``--quick`` mode instead (:data:`QUICK`), so that one command regenerates a quick report of
 everything.
@@ -384,6 +384,7 @@ EXISTING = (
     ("mesh_study.py --meshes 1x2,2x4,4x8,8x16", ("mesh_study", "table.md")),
     ("mesh_study.py --heterogeneous --meshes 1x2,2x4,4x8,8x16", ("mesh_study_heterogeneous", "table.md")),
     ("specimen_dem_study.py", ("specimen_dem", "table.md")),
+    ("footing_study.py", ("footing_study", "table.md")),
     ("audit_fe2_cells.py", ("audit_fe2_cells.md",)),
 )
 
@@ -400,6 +401,7 @@ QUICK = (
     ("fe2_biaxial_study.py --quick", ("fe2_biaxial_quick_phi25", "table.md")),
     ("mesh_study.py --quick", ("mesh_study_quick", "table.md")),
     ("specimen_dem_study.py --quick", ("specimen_dem_quick", "table.md")),
+    ("footing_study.py --quick", ("footing_study_quick", "table.md")),
 )
 
 
