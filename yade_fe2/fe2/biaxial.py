@@ -31,14 +31,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import skfem
 
-from ..curves import CurveWriter, derived
+from ..curves import NAMES, derived
 from ..errors import InputError
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
-from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Model
-from .runner import cell_points, run_case, solver_summary
+from .model import ELEMENTS, Model
+from .runner import CurveObserver, cell_points, run_case, solver_summary, split_case
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
-           "HyperbolicFactory", "GemFactory", "law_factory", "run_biaxial", "LAWS"]
+           "HyperbolicFactory", "GemFactory", "law_factory", "resolve_factory", "run_biaxial", "LAWS"]
 
 LAWS = ("gem", "elastic", "toy")
 
@@ -113,27 +113,15 @@ def biaxial_model(case):
     return model, model.dofs(top, "y")
 
 
-class BiaxialCurve:
+class BiaxialCurve(CurveObserver):
     """Observer writing the specimen curve ``curve.csv`` (see the module docstring)."""
 
-    name = "curve"
-
     def __init__(self, path, model, case, top_dofs):
-        self.path = path
-        self.model = model
-        self.case = case
+        super().__init__(path, model, case, NAMES)
         self.top = np.asarray(top_dofs)
         self.area0 = model.area()
-        self.rows = []
-        self._writer = None
 
-    def start(self, solver, state):
-        self.rows = [] if state is None else [dict(r) for r in state]
-        self._writer = CurveWriter(self.path)
-        for r in self.rows:
-            self._writer.write(r)
-
-    def row(self, solver, rec):
+    def quantities(self, rec):
         m, c = self.model, self.case
         eyy = float(np.mean(rec.u[self.top])) / c.height
         P = float(np.sum(rec.reactions[self.top])) / m.thickness
@@ -141,16 +129,8 @@ class BiaxialCurve:
         exx = ratio / (1.0 + eyy) - 1.0
         strain = np.array([exx, eyy, 0.0])
         stress = np.array([-c.sigma3, P / c.width, 0.0])
-        row = {"step": rec.step, "exx": exx, "eyy": eyy, "gxy": 0.0,
-               "sxx": stress[0], "syy": stress[1], "sxy": 0.0}
+        row = {"exx": exx, "eyy": eyy, "gxy": 0.0, "sxx": stress[0], "syy": stress[1], "sxy": 0.0}
         row.update(derived(strain, stress, ratio))
-        w = m.point_volumes
-        for name in ("coordination", "sliding_fraction", "void_ratio"):
-            v = rec.fields.get(name)
-            row[name] = float(np.sum(w * v) / np.sum(w)) if v is not None and np.all(np.isfinite(v)) else math.nan
-        row["iterations"] = rec.iterations
-        row["residual"] = rec.residuals[-1] if rec.residuals else solver.initial_residual
-        row["wall_time"] = rec.wall_time
         return row
 
     def plot(self, plt):
@@ -165,18 +145,6 @@ class BiaxialCurve:
         for a in (a1, a2):
             a.grid(True, alpha=0.3)
         return fig
-
-    def record(self, solver, rec):
-        r = self.row(solver, rec)
-        self.rows = [x for x in self.rows if x["step"] < rec.step] + [r]
-        self._writer.write(r)
-
-    def state(self):
-        return [dict(r) for r in self.rows]
-
-    def finish(self, solver):
-        if self._writer is not None:
-            self._writer.close()
 
 
 # ------------------------------------------------------------------------------ law factories
@@ -294,6 +262,16 @@ class GemFactory:
         return {k: v for k, v in self.__dict__.items() if k != "_proto"}
 
 
+def resolve_factory(factory, law, pressure, cell_options=None, **law_kw):
+    """``factory`` if given (then without ``cell_options``), else :func:`law_factory` of ``law`` for
+    points starting at the isotropic ``pressure``."""
+    if factory is None:
+        return law_factory(law, pressure, cell_options=cell_options, **law_kw)
+    if cell_options:
+        raise InputError("cell_options are for the named GEM law; give them to your factory instead")
+    return factory
+
+
 def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_deg=25.0, cell_options=None):
     """The factory of a named law: ``"gem"``, ``"elastic"`` or ``"toy"`` (HyperbolicElastic);
     ``friction_deg`` is the contact friction angle of GEM cells, ``cell_options`` a dict of
@@ -326,13 +304,8 @@ def law_factory(law, sigma3, grains=200, seed=0, heterogeneous=False, friction_d
 
 
 # ------------------------------------------------------------------------------ the run
-def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0,
-                heterogeneous=False, friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False,
-                save_cells="centre", vtk=True, hdf5=True, plots=True, plot_every=None,
-                tol=1e-6, max_iter=20, max_cutbacks=6, progress=None, comm=None, accept_tol=None,
-                follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL, line_search=LINE_SEARCH,
-                collapse_jump=COLLAPSE_JUMP, last_follow_iter=None, max_strain_change=MAX_STRAIN_CHANGE,
-                grow_after=None, cell_options=None, **case_kw):
+def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed=0, heterogeneous=False,
+                friction_deg=25.0, save_cells="centre", cell_options=None, **kw):
     """Run the FE² biaxial test and write its outputs to the folder ``out``.
 
     Parameters
@@ -393,25 +366,14 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
         Summary (``peak_deviator``, ``axial_strain_at_peak``, ``wall_time``,
         ``newton_iterations``, ...), or None on MPI ranks other than 0.
     """
-    if case is None:
-        case = BiaxialCase(**case_kw)
-    elif case_kw:
-        raise InputError("give either case= or the case fields as keywords, not both")
-    if factory is None:
-        factory = law_factory(law, case.sigma3, grains=grains, seed=seed, heterogeneous=heterogeneous,
-                              friction_deg=friction_deg, cell_options=cell_options)
-    elif cell_options:
-        raise InputError("cell_options are for the named GEM law; give them to your factory instead")
+    case, kw = split_case(BiaxialCase, case, kw)
+    factory = resolve_factory(factory, law, case.sigma3, cell_options, grains=grains, seed=seed,
+                              heterogeneous=heterogeneous, friction_deg=friction_deg)
     model, top = biaxial_model(case)
     cells = cell_points(model, {"centre": (0.5 * case.width, 0.5 * case.height)}, save_cells)
     curve = BiaxialCurve(os.path.join(out, "curve.csv"), model, case, top)
     done = run_case(out, model, factory, case.steps, curve, {"case": asdict(case), "law": repr(factory)},
-                    cells=cells, mode=mode, workers=workers, resume=resume, overwrite=overwrite, vtk=vtk,
-                    hdf5=hdf5, plots=plots, plot_every=plot_every, progress=progress, comm=comm, tol=tol,
-                    max_iter=max_iter, max_cutbacks=max_cutbacks, accept_tol=accept_tol, follow_tol=follow_tol,
-                    last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump,
-                    last_follow_iter=last_follow_iter, max_strain_change=max_strain_change,
-                    grow_after=grow_after)
+                    cells=cells, **kw)
     if done is None:
         return None
     solver, localization = done

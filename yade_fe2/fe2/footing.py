@@ -21,7 +21,6 @@ plasticity gives the bearing capacity ``q/p0 = N_q`` (Prandtl; :func:`prandtl_nq
 """
 from __future__ import annotations
 
-import csv
 import math
 import os
 from dataclasses import asdict, dataclass
@@ -30,9 +29,9 @@ import numpy as np
 import skfem
 
 from ..errors import InputError
-from .biaxial import law_factory, parse_mesh
-from .model import COLLAPSE_JUMP, ELEMENTS, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Model
-from .runner import cell_points, run_case, solver_summary
+from .biaxial import parse_mesh, resolve_factory
+from .model import ELEMENTS, Model
+from .runner import CurveObserver, cell_points, run_case, solver_summary, split_case
 
 __all__ = ["FootingCase", "footing_model", "FootingCurve", "run_footing", "prandtl_nq", "COLUMNS"]
 
@@ -113,51 +112,19 @@ def footing_model(case):
     return model, model.dofs(footing, "y")
 
 
-class FootingCurve:
+class FootingCurve(CurveObserver):
     """Observer writing the footing's ``curve.csv`` (see the module docstring)."""
 
-    name = "curve"
-
     def __init__(self, path, model, case, footing_dofs):
-        self.path = path
-        self.model = model
-        self.case = case
+        super().__init__(path, model, case, COLUMNS)
         self.footing = np.asarray(footing_dofs)
-        self.rows = []
-        self._file = None
 
-    def start(self, solver, state):
-        self.rows = [] if state is None else [dict(r) for r in state]
-        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-        self._file = open(self.path, "w", newline="")
-        self._csv = csv.writer(self._file)
-        self._csv.writerow(COLUMNS)
-        for r in self.rows:
-            self._write(r)
-
-    def _write(self, r):
-        self._csv.writerow([int(r[n]) if n == "step" else repr(float(r[n])) for n in COLUMNS])
-        self._file.flush()
-
-    def row(self, solver, rec):
-        m, c = self.model, self.case
+    def quantities(self, rec):
+        c = self.case
         s = 0.0 - float(np.mean(rec.u[self.footing]))  # 0.0 - : no "-0.0" at the start
-        q = -float(np.sum(rec.reactions[self.footing])) / m.thickness / c.half_width
-        row = {"step": rec.step, "settlement": s, "settlement_ratio": s / c.half_width,
-               "footing_pressure": q, "pressure_ratio": q / c.surcharge}
-        w = m.point_volumes
-        for name in ("coordination", "sliding_fraction", "void_ratio"):
-            v = rec.fields.get(name)
-            row[name] = float(np.sum(w * v) / np.sum(w)) if v is not None and np.all(np.isfinite(v)) else math.nan
-        row["iterations"] = rec.iterations
-        row["residual"] = rec.residuals[-1] if rec.residuals else solver.initial_residual
-        row["wall_time"] = rec.wall_time
-        return row
-
-    def record(self, solver, rec):
-        r = self.row(solver, rec)
-        self.rows = [x for x in self.rows if x["step"] < rec.step] + [r]
-        self._write(r)
+        q = -float(np.sum(rec.reactions[self.footing])) / self.model.thickness / c.half_width
+        return {"settlement": s, "settlement_ratio": s / c.half_width, "footing_pressure": q,
+                "pressure_ratio": q / c.surcharge}
 
     def plot(self, plt):
         """``curve.png``'s figure: the footing pressure over the surcharge against ``s/B``."""
@@ -169,21 +136,9 @@ class FootingCurve:
         ax.grid(True, alpha=0.3)
         return fig
 
-    def state(self):
-        return [dict(r) for r in self.rows]
-
-    def finish(self, solver):
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
 
 def run_footing(out, case=None, *, law="elastic", factory=None, grains=200, seed=0, heterogeneous=False,
-                friction_deg=25.0, mode="serial", workers=1, resume=False, overwrite=False, save_cells="edge",
-                vtk=True, hdf5=True, plots=True, plot_every=None, tol=1e-6, max_iter=20, max_cutbacks=6,
-                progress=None, comm=None, accept_tol=None, follow_tol=FOLLOW_TOL, last_follow_tol=LAST_FOLLOW_TOL,
-                line_search=LINE_SEARCH, collapse_jump=COLLAPSE_JUMP, last_follow_iter=None,
-                max_strain_change=MAX_STRAIN_CHANGE, grow_after=None, cell_options=None, **case_kw):
+                friction_deg=25.0, save_cells="edge", cell_options=None, **kw):
     """Run the FE² footing problem and write its outputs to the folder ``out``.
 
     The outputs, the laws and the solver settings are those of
@@ -200,27 +155,16 @@ def run_footing(out, case=None, *, law="elastic", factory=None, grains=200, seed
         ``settlement_ratio_at_peak``, ``final_pressure_ratio``, ``wall_time``,
         ``newton_iterations``, the solver's counts), or None on MPI ranks other than 0.
     """
-    if case is None:
-        case = FootingCase(**case_kw)
-    elif case_kw:
-        raise InputError("give either case= or the case fields as keywords, not both")
-    if factory is None:
-        factory = law_factory(law, case.surcharge, grains=grains, seed=seed, heterogeneous=heterogeneous,
-                              friction_deg=friction_deg, cell_options=cell_options)
-    elif cell_options:
-        raise InputError("cell_options are for the named GEM law; give them to your factory instead")
+    case, kw = split_case(FootingCase, case, kw)
+    factory = resolve_factory(factory, law, case.surcharge, cell_options, grains=grains, seed=seed,
+                              heterogeneous=heterogeneous, friction_deg=friction_deg)
     model, footing = footing_model(case)
     half_element = 0.5 * case.depth / case.mesh[1]
     named = {"edge": (case.half_width, case.depth - half_element), "centre": (0.0, case.depth - half_element)}
     cells = cell_points(model, named, save_cells)
     curve = FootingCurve(os.path.join(out, "curve.csv"), model, case, footing)
     done = run_case(out, model, factory, case.steps, curve, {"footing": asdict(case), "law": repr(factory)},
-                    cells=cells, mode=mode, workers=workers, resume=resume, overwrite=overwrite, vtk=vtk,
-                    hdf5=hdf5, plots=plots, plot_every=plot_every, progress=progress, comm=comm, tol=tol,
-                    max_iter=max_iter, max_cutbacks=max_cutbacks, accept_tol=accept_tol, follow_tol=follow_tol,
-                    last_follow_tol=last_follow_tol, line_search=line_search, collapse_jump=collapse_jump,
-                    last_follow_iter=last_follow_iter, max_strain_change=max_strain_change,
-                    grow_after=grow_after)
+                    cells=cells, **kw)
     if done is None:
         return None
     solver, localization = done

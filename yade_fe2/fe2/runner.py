@@ -6,15 +6,20 @@ curve observer and its named Gauss points, then calls :func:`run_case`.
 """
 from __future__ import annotations
 
+import csv
+import dataclasses
 import glob
+import math
 import os
+
+import numpy as np
 
 from ..errors import InputError
 from .driver import run_problem
 from .model import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
-__all__ = ["SOLVER_DEFAULTS", "cell_points", "run_case", "solver_summary"]
+__all__ = ["SOLVER_DEFAULTS", "CurveObserver", "split_case", "cell_points", "run_case", "solver_summary"]
 
 #: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.model.Solver`, with
 #: their defaults.
@@ -29,6 +34,81 @@ SOLVER_DEFAULTS = {
 #: it (see :class:`~yade_fe2.fe2.model.Solver`).
 _CONFIG_IF_CHANGED = ("last_follow_tol", "line_search", "collapse_jump", "last_follow_iter",
                       "max_strain_change", "grow_after")
+
+
+class CurveObserver:
+    """Observer writing a case's curve, ``curve.csv``: a row of ``columns`` per converged step,
+    flushed as it comes (a resumed run writes the file again from the checkpoint's rows).
+
+    A case gives :meth:`quantities` (its own columns of a step record) and ``plot(plt)`` (the
+    figure of ``curve.png``); every row also holds the volume-weighted means of the points'
+    ``coordination``, ``sliding_fraction`` and ``void_ratio`` (NaN if the laws do not report
+    them), the Newton ``iterations``, the final ``residual`` and the ``wall_time``.
+    """
+
+    name = "curve"
+
+    def __init__(self, path, model, case, columns):
+        self.path = path
+        self.model = model
+        self.case = case
+        self.columns = tuple(columns)
+        self.rows = []
+        self._file = None
+
+    def quantities(self, rec):
+        """The case's own columns of the step record ``rec`` (a dict)."""
+        raise NotImplementedError
+
+    def row(self, solver, rec):
+        row = {"step": rec.step, **self.quantities(rec)}
+        w = self.model.point_volumes
+        for name in ("coordination", "sliding_fraction", "void_ratio"):
+            v = rec.fields.get(name)
+            row[name] = float(np.sum(w * v) / np.sum(w)) if v is not None and np.all(np.isfinite(v)) else math.nan
+        row["iterations"] = rec.iterations
+        row["residual"] = rec.residuals[-1] if rec.residuals else solver.initial_residual
+        row["wall_time"] = rec.wall_time
+        return row
+
+    def start(self, solver, state):
+        self.rows = [] if state is None else [dict(r) for r in state]
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        self._file = open(self.path, "w", newline="")
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(self.columns)
+        for r in self.rows:
+            self._write(r)
+
+    def _write(self, r):
+        self._csv.writerow([int(r[n]) if n == "step" else repr(float(r[n])) for n in self.columns])
+        self._file.flush()
+
+    def record(self, solver, rec):
+        r = self.row(solver, rec)
+        self.rows = [x for x in self.rows if x["step"] < rec.step] + [r]
+        self._write(r)
+
+    def state(self):
+        return [dict(r) for r in self.rows]
+
+    def finish(self, solver):
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def split_case(cls, case, kw):
+    """``(case, rest)``: the case (a ``cls`` dataclass) given as ``case`` or as its fields among the
+    keywords ``kw``, and the keywords left (those of :func:`run_case`)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {k: kw[k] for k in kw if k in names}
+    rest = {k: v for k, v in kw.items() if k not in names}
+    if case is None:
+        return cls(**fields), rest
+    if fields:
+        raise InputError("give either case= or the case fields as keywords, not both")
+    return case, rest
 
 
 def cell_points(model, named, save_cells):
@@ -62,7 +142,8 @@ def run_case(out, model, factory, steps, curve, config, *, cells=(), mode="seria
     """
     unknown = set(solver) - set(SOLVER_DEFAULTS)
     if unknown:
-        raise TypeError(f"run_case() got unknown solver keywords {sorted(unknown)}")
+        raise TypeError(f"unknown keywords {sorted(unknown)}: not a field of the case, nor a setting of the run "
+                        f"or of the solver ({', '.join(SOLVER_DEFAULTS)})")
     kw = dict(SOLVER_DEFAULTS, **solver)
     if mode not in ("serial", "processes", "mpi"):
         raise InputError(f"unknown mode {mode!r}; use 'serial', 'processes' or 'mpi'")
