@@ -281,6 +281,26 @@ def test_bad_options_and_inputs_are_refused(lattice):
         GemLaw.consolidated(bonded_hex(lattice), -1.0)
 
 
+def test_an_absurd_strain_increment_is_refused_at_once_with_the_state(packed60):
+    """A strain-driven increment beyond ``max_increment`` (a diverging FE² iterate asked cells
+    for 2-11) is refused before any solve, with the committed state; stress-driven components
+    are only a guess and do not count; the limit is a setting."""
+    import time
+
+    gem = GemCell(packed60)
+    t = time.perf_counter()
+    with pytest.raises(ConvergenceError, match="max_increment") as info:
+        gem.trial([0.0, -0.6, 0.0])
+    assert time.perf_counter() - t < 0.5 and info.value.state.n_grains == 60
+    assert np.array_equal(info.value.state.centres, packed60.centres)
+    with pytest.raises(ConvergenceError, match="max_increment"):
+        GemCell(packed60, SolverOptions(max_increment=1e-3)).trial([0.0, -2e-3, 0.0])
+    r = gem.trial([0.9, -1e-4, 0.0], (True, False, True), [-2e5, 0, 0])  # 0.9: a guess of a held component
+    assert r.residual <= gem.options.tol
+    with pytest.raises(InputError, match="max_increment"):
+        SolverOptions(max_increment=0.0)
+
+
 def test_unconverged_step_raises_with_state(packed60):
     gem = GemCell(packed60, SolverOptions(max_iter=1, max_cuts=0, tol=1e-12, path_steps=0))
     with pytest.raises(ConvergenceError) as info:

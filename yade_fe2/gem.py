@@ -105,6 +105,13 @@ class SolverOptions:
         Largest margin (mean diameters) a refresh may widen it to when grains move far in one
         solve (a collapse past the peak); a solve that needs more fails, converged or not (its
         contacts would not all be known), and the step is cut.
+    max_increment : float
+        Largest strain-driven component of a step's strain increment the cell takes; a larger
+        one is refused at once with :class:`~yade_fe2.errors.ConvergenceError` (a small-strain
+        cell cannot answer it; in FE² it comes from a diverging macro iterate, and the macro step
+        is cut back). On the 8 × 16 run of ``validation/mesh_study.py`` (50-grain cells), a
+        diverging iterate asked cells for increments of 2–11; they took up to 281 s each,
+        refreshing ever wider candidate sets, and some "converged" with their grains apart.
     regularization : float
         Diagonal added to the cell stiffness, relative to ``kn`` (rattlers, rigid translation).
     reuse_iter : int
@@ -166,6 +173,7 @@ class SolverOptions:
     max_cuts: int = 8
     margin: float = 0.25
     max_margin: float = 3.0
+    max_increment: float = 0.5
     regularization: float = 1e-10
     reuse_iter: int = 4
     relax_first: bool = True
@@ -187,6 +195,8 @@ class SolverOptions:
             raise InputError(f"predictor must be 0, 1 or 2, got {self.predictor!r}")
         if not self.max_margin >= self.margin:
             raise InputError(f"max_margin must be >= margin, got {self.max_margin!r}")
+        if not self.max_increment > 0:
+            raise InputError(f"max_increment must be > 0 (a strain), got {self.max_increment!r}")
 
     @classmethod
     def parse(cls, items):
@@ -478,6 +488,13 @@ class GemCell:
         target = np.zeros(3) if target is None else np.asarray(target, float).reshape(3)
         if not np.all(np.isfinite(de)) or not np.all(np.isfinite(target)):
             raise InputError("strain increments and stress targets must be finite numbers")
+        driven = np.abs(de[~np.asarray(mask)])
+        if driven.size and driven.max() > self.options.max_increment:
+            raise ConvergenceError(
+                f"GEM cell refused a strain increment {de.tolist()}: a component exceeds "
+                f"SolverOptions.max_increment = {self.options.max_increment:g}, beyond what a small-strain cell "
+                f"can take in one step (a diverging macro iterate, or too few load steps: use more steps)",
+                residual=math.inf, state=self.cell())
         result = StepResult(np.zeros(3), np.zeros((3, 3)), np.zeros(3))
         core = self._core
         rep = self._solve_once(core, de, mask, target, result)
