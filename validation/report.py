@@ -176,52 +176,29 @@ def section_springs(res, report):
     return "\n".join(out)
 
 
-FINDINGS = """## Summary of the full run (written after reading it; the tables below are generated)
+FINDINGS = """## Summary (written after reading the results; the tables below are generated)
 
-- **The run.** `report.py --all` at commit 3db82f0 (GEM build d5cadb574f, macro solver
-  2cf76f4a4a), in a clone of main, on 2026-12-21 02:23–02:56 UTC, with no other job on the
-  machine: every study exited 0. It reran the benchmarks anew (bench_cell.py, bench_fe2.py and
-  its `--quick` mode, peer_study.py) and the audit of the FE² cells, and found every other study's runs finished in
-  its caches, made by that study's own full-mode run on the same build (2026-12-20 16:49 to
-  2026-12-21 02:12; each study's header gives its date and wall time), so it only
-  post-processed them: 1970 s in all, of which the benchmarks 1059 s, the DEM specimen 405 s
-  (it consolidated its specimen again, that cache missing, to the same interior void ratio
-  and coordination, and resumed its finished test) and the audit 192 s. Those runs took
-  about 6 h of wall time together, so from nothing `report.py --all` takes about 6 h here.
-  This file was then regenerated from its results by `report.py` with this summary.
-- **This regeneration.** GEM build 476a1fa467 (commit b6202cf) adds two settings of the
-  cells' solver, off by default: `restart_first=False` (the dissipative relaxation before the
-  continuation from the committed state) and `path_first=True` (a repeated trial starts on the
-  dissipative path where the trial before ended there). With the defaults it gives the results
-  of 6c04c55600 (commit 908a628) and 92f401d57f (commit c9539b3) to the last bit, and those
-  builds gave d5cadb574f's: 92f401d57f made the relaxation's force evaluation cheaper,
-  6c04c55600 the dissipative relaxation's reference and the near list's layout. `report.py`
-  reran the cell-level studies on 476a1fa467 (2026-12-21 12:24, with the packings cached),
-  and every figure of sections 1–3 (the 30 particle-count curves, the spring and structure
-  tables) is the same as d5cadb574f's to the last digit, wall times aside. The benchmarks of
-  section 4 (bench_cell.py, bench_fe2.py and its `--quick` mode, peer_study.py, the new
-  whole-path trial profile) were rerun on it (11:32–12:21), with the same iteration counts as
-  on d5cadb574f; bench_fe2.py and the whole-path profile also with the two settings on. The
-  pre-peak trial profile and the grow_after study are those of 6c04c55600 (the profile rerun
-  on 476a1fa467 at 12:24, beside other work, gave the same counts). The other
-  studies of section 4 are those of d5cadb574f; the later builds reproduce them to the last
-  digit where checked: the 200-grain biaxial of bench_cell.py (compared array for array on
-  476a1fa467) and the whole path of bench_fe2.py (18 cut-backs, 22 followed sub-steps) on
-  6c04c55600 and 476a1fa467, the three 2 × 4 / 100-grain φ = 25° FE² runs (whose cells
-  follow stalled iterates in 7 steps) on 6c04c55600, and the three 2 × 4 / 50-grain φ = 15°
-  runs on 92f401d57f. The macro solver's option `grow_after` (cut-back sub-steps double again) and
-  the two cell settings are off in every study. Regenerated once more on 476a1fa467 from the
-  same caches (the time in this file's first line) for one sentence of section 4 (the two settings measured at
-  the paper's cell size); every table the same.
-- **Solver, cell-level studies.** They ran on GEM build d5cadb574f (2026-12-20: the cells'
-  block LU, Newton going on past its first iterations while it converges; the numerics of
-  af8e5f735d), with every packing made anew by YADE, and again on 92f401d57f (above).
-  No test failed or reached the 120 s cap. That run took 1990 s on a machine shared with
-  other studies: structure 1213 s (packing all 30 cells), particle count 487 s for its 30
-  tests (316 s on fe27786b95, also shared), springs 290 s. Against
-  the report of fe27786b95 the figures moved by at most 0.1 points (0.5 for ν from the initial
-  tangent at N = 100, 7.9 → 8.4 % CoV), the structure not at all: the packings came out the
-  same.
+- **Builds.** This file was made by `report.py` on GEM build 3d8d1a37ef (macro solver
+  cd2be6b7e9), 2026-12-21, on an AMD EPYC machine with 2 cores. That build is ae9d55f2bf plus
+  one rule: a strain-driven increment beyond `SolverOptions.max_increment` (0.5) is refused at
+  once (`validation/MEASUREMENTS.md` §3). The cell-level studies (sections 1–3) were rerun on
+  ae9d55f2bf, their packings made anew by YADE where the cache lacked them, and again on
+  3d8d1a37ef: every figure of their tables is the previous report's (build 476a1fa467, on
+  another machine) to the printed digits, wall times aside. Only last bits moved, where
+  sums over contacts are now taken in order instead of through BLAS (`validation/MEASUREMENTS.md`,
+  "The same bits on another machine").
+- **Section 4, rerun on ae9d55f2bf:** every FE² study of `fe2_biaxial_study.py` but the two
+  `--accept-tol` variants, the mesh studies (the identical-cell 8 × 16 run from its step 5 on
+  3d8d1a37ef, after it stood in step 6 on ae9d55f2bf) and the new footing study. The macro systems are
+  solved by KLU since the previous report, so the post-peak paths differ from its runs from
+  the first step's last bits on. The 4 × 8 / 200-grain φ = 25° runs ran on a24195c25f, the same
+  solver with another error message. The benchmarks (`bench_cell.py`, `bench_fe2.py`) ran on
+  310e9b14cd and ba27e72d69, the same numerics. By reference from earlier builds:
+  `gem_vs_dem.py` and `localization_study.py` (cell-level, d5cadb574f: later builds give the
+  same GEM curves to the last bit), the `--accept-tol` variants (identical to the default run
+  figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
+  d5cadb574f), `peer_study.py`, the trial profiles, `grow_after_study.py` and the audit of the
+  FE² cells (476a1fa467 and earlier). The headers of the studies' tables give each one's build.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
@@ -232,8 +209,7 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
     (paper ≤ 1 %). It sits on the knee of the curve (γmax = 2 % is at 1.2–1.3 % axial strain,
     0.1–0.2 % before the peak), where one cell's slip event changes it by several %: N = 200,
     seed 4 gives 2.99 against 2.38–2.63 for the others. At γmax = 1 % the CoV is 0.9–7.1 %.
-  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.019 % (N = 200, seed 1;
-    this summary had said 0.08 %, from an older run).
+  - Step size: halving the 0.1 % step changed σ1/σ3 at γmax = 2 % by 0.019 % (N = 200, seed 1).
 - **Springs.** The log-log slope of E against √(kn² + kt²) is 0.83–0.90, not 1. Checked cause:
   the cell is repacked at 0.2 MPa for each spring pair, and softer springs pack denser
   (kn × 0.25: e = 0.137, Z = 4.61; kn × 1: e = 0.183, Z = 4.25; kn × 4: e = 0.184, Z = 4.03), so
@@ -244,116 +220,65 @@ FINDINGS = """## Summary of the full run (written after reading it; the tables b
   not reproduced. ν falls linearly in log10(kt/kn) (R² = 0.96 / 0.94 at 0.2 / 0.4 MPa, 0.87 at
   0.1 MPa). At σ3 = 0.1 MPa (cells packed at 0.2 MPa and unloaded) E is lower and ν scattered
   (0.20–0.30); not investigated further.
-- **Section 4 (by reference).** Every study below ran on GEM build d5cadb574f, the benchmarks
-  on 476a1fa467 (the same results with its defaults); the FE² studies
-  of fe2_biaxial_study.py with macro solver 2cf76f4a4a (its three rules at the smallest
-  sub-step: following a collapsed cell, a larger following budget, the cap on a correction's
-  strain change), the mesh studies resumed under session 17's versions of those rules (which act
-  only where a run would have stopped). The machine's speed varies by up to 1.8× between
-  hours (CPU steal: the peer's reduced step took 14.0 s at 14:27 and 24.9 s at 17:47 on
-  2026-12-20), so the speed ratios below move with the hour; the iteration counts do not.
-  - FE² at the paper's cell size (4 × 8 Q4, 200-grain cells, φ = 25°, 5 % in 20 steps): every
-    run completes the 5 % and peaks before the end: q = 0.3386, 0.6141 and 0.7842 MPa at
-    σ3 = 0.2, 0.3 and 0.4 MPa, φ' = 31.8° (paper 32.3°), c' = −0.025 MPa (paper 0.049);
-    tan φ'/tan φ = 1.33 (paper 1.36, Caquot π/2 = 1.571). 497, 276 and 660 Newton iterations,
-    47 min. Past the peak a Gauss point's cell has a slip cascade in one iterate and not in
-    the next; the cells then follow the iterates (committed after each) from residuals up to
-    1e-3, or 3e-2 at the smallest sub-step. At 0.4 MPa the cap on a correction's strain change
-    scaled 3 corrections at the smallest sub-step, and q softens monotonically to 0.432 MPa at
-    5 %. On af8e5f735d, without the cap, q had dropped to 0.299 MPa at 4 % and recovered to
-    0.425 at 5 %: checked, the deformation had gathered into one element, whose cell dilated by
-    5.1 % and came apart (no load-bearing contact, zero stress and tangent), and two steps later
-    was back in contact. One cell at 0.2 MPa comes apart at 5 % on both builds (the tables'
-    "cells come apart" column).
-  - Its variants: `--follow-tol 1e-2` gives the same peaks with 330, 195 and 161 Newton
-    iterations; at 0.3 MPa q drops from 0.459 to 0.243 MPa in the last step, where 3 cells come
-    apart. `--accept-tol 1e-4` and `--accept-tol 1e-3` (one worker, 3867 s) are identical to the
-    default run, figure for figure (497, 276, 660 iterations, 0 loose steps): the cells'
-    following took every stalled iterate, so none was accepted.
-  - With φ = 15° every run completes the 5 %: φ' = 26.7° (paper 27.2°). On the coarse 2 × 4
-    mesh with 100-grain cells φ' = 32.3°; with 50-grain cells (to 4 %) 37.3° and 30.0° at φ = 25°
-    and 15°: small cells and a coarse mesh overestimate the strength (in the particle-count
-    study the 50-grain seed-1 cell, the one these runs use at 0.2 MPa, reaches σ1/σ3 = 2.88 by 1.6 %, the
-    1600-grain cells 2.62 on average).
-  - Mesh study (50-grain cells, 4 % in 16 steps). Identical cells: peaks 0.763, 0.511, 0.423
-    and 0.387 MPa from 1 × 2 to 8 × 16 (the first three at the last step: lower bounds); the
-    8 × 16 run completes the 4 % (q = 0.363 MPa at 4 %) with the cap on a correction's strain
-    change; without it, a correction asked one cell for a strain increment of order 1 and the run stopped at
-    λ = 0.990 of its last step. Heterogeneous cells: peaks 0.693, 0.439, 0.413 and 0.377 MPa
-    from 1 × 2 to 8 × 16, every mesh completes the 4 % (4 × 8: one cell collapses, losing 0.25
-    of its 0.59 MPa under a 1.5e-4 strain increment and not under 1.5e-5, and is followed;
-    8 × 16: q = 0.296 MPa at 4 %, 8 cells come apart there). Up to 1 % the coarser meshes are
-    within 0.7–9.6 % of the 8 × 16 curve (the 1 × 2 mesh the farthest); past the peak the
-    curve depends on the mesh, as the paper's unregularised model predicts.
-  - Shear bands from the cells (localization_study.py): the condensed tangent of a 200-grain
-    cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
-    at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
-    and 0.4 MPa), then hovers about zero; the band it admits lies at 48–61° to σ3 (median of the
-    losing steps 49–54°), between Roscoe (48–52°) and Coulomb (57–61°), like the DEM specimen's
-    bands (50°/56°; 46°/49° post-peak). In the FE² runs on 2 × 4 meshes the first Gauss points
-    lose it at 1.0–2.75 %, before every peak, in up to 50–75 % of the specimen: the macro
-    problem is then no longer elliptic there (unregularised, as the paper says). The macro Newton
-    is not stopped by it: where it first cuts a step back (3 of the 9 2 × 4 runs, and the 4 × 8
-    run of the mesh study), that comes 2–8 steps after the first loss.
-  - The same FE² follows a 5000-disk DEM specimen at 0.2 MPa up to 1 % axial strain and peaks
-    9 % above it, at 2.50 % against 1.40 % (specimen_dem/table.md; the DEM specimen rerun anew on
-    2026-12-21, the same 102 555 steps and figures to the digit as on 2026-12-20). Coarser FE²
-    meshes overestimate the DEM peak more (1.37–1.65×); 8 × 16 with 50-grain cells 1.25×, with
-    random cells 0.377/0.310 = 1.22×. The DEM specimen forms an X of bands at 50°/56°; no FE²
-    run forms a clear band: band contrast at most 1.82 (8 × 16, identical cells; 1.51 with random
-    cells in the mesh study) against the DEM's 3.71, although their cells admit bands from
-    0.75–1.25 % on. Past 2.5 % the 8 × 16 curve depends on the Newton iterates: the optional line search
-    (--line-search 4) gave q = 0.326 against 0.284 MPa at 2.75 % on an earlier build. At 4 %, 8
-    of its 512 random cells carry under 1 % of the largest stress: they have come apart (no
-    load-bearing contact) where the specimen stretches and dilates. audit_fe2_cells.py checks
-    the final cells of all 32 FE² runs kept for this report: no pair of overlapping grains
-    without a contact among 871 844 (a direct search over image shifts). Points under 1 % of
-    the largest stress appear only late past the peak, where cells come apart or nearly: point
-    111 at 5 % in the 4 × 8 / 200-grain 0.2 MPa runs, 7 points at the last step of the
-    `--follow-tol 1e-2` run at 0.3 MPa (3 of them come apart), and the heterogeneous 4 × 8 and
-    8 × 16 runs.
-  - Against the peer (YADE FEMxDEM), on the same reduced problem and the peer's own cells,
-    before the peak: ours is 18.7× faster on 16 cells over 10 steps, one process each
-    (peer_study.py), and 18.3× on 32 cells over 5 steps, two processes each (bench_fe2.py,
-    12:09: 12.15 s against 0.66 s), with its cells in equilibrium to 7e-9 against the peer's
-    0.027–0.14. Extrapolated to the peer's 512 cells, against the peer's step on the same machine
-    (its reduced step × 16 = 194 s): 7.6× over the first 5 steps, but **0.59× over the peer's
-    whole path (100 steps to 10 %)**: past the peak our step costs 13.0× its pre-peak cost (a
-    1 × 1 run of the same cells, which completes the 100 steps in 360 s with 680 Newton
-    iterations and 18 cut-backs, the same counts as on d5cadb574f), the peer's does not grow.
-    Goal 20×. The whole-path trial profile (fe2_trial_profile.py --path) says where that time
-    goes: 215 of its 2976 cell trials (7 %) take 57 % of the cell time, each after 398
-    pseudo-transient iterations in two failing continuations before the dissipative
-    relaxation settles it. With the cells' `restart_first=False` and `path_first=True` the
-    profile's steps take 263.6 s against 449.8 s (run side by side), and bench_fe2.py's whole
-    path 170 s against 360 s (run one after the other): 1.24× the peer over the whole path,
-    with 737 Newton iterations and 6 cut-backs; the path parts from the default one at step 7
-    (q −0.9 % there, +0.2 % at the peak), where a default trial needed the continuation from
-    the committed state. They are not a general gain: at the paper's cell size with rough
-    platens (4 × 8, 200-grain cells) both on took 1507 Newton iterations for 19 steps at
-    0.2 MPa against the study's 442, and `restart_first=False` alone 793 against 497 at
-    0.2 MPa and 861 against 660 at 0.4 MPa (251 against 276 at 0.3 MPa; README), so they stay
-    off by default. On the default path the steps with cut-backs are the slowest
-    (steps 82 and 52: 45 and 31 s): once a step is cut, its sub-steps keep that size to its end
-    (29–30 sub-steps of about 2 Newton iterations each). With `grow_after` (off by default;
-    README) the path takes 14–17 % fewer iterations and half the cut-backs, on another
-    post-peak path from step 52, but no reliable time: steps 52–100 took 1.64–2.24 × steps
-    1–51 with grow_after = 1, 2, 3 against 2.01 × without. Earlier runs of the benchmark gave
-    11.7–16.6× on the reduced problem and 0.49–0.92× over the whole path against the peer
-    measured then (its reduced step took 9.1–24.9 s in different hours).
-  - A 200-grain GEM biaxial curve to 10 % (bench_cell.py) takes 2.1× as long as the DEM
-    curve of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up
-    to the peak), solver against solver: 2.30 s against 1.09 s on 2026-12-21 17:23 on another
-    machine (310e9b14cd; the whole tests, rows and files included, 3.48 s against 1.65 s). The
-    earlier figures compared GEM's solves with the DEM's time including its rows: 5.4 s against
-    3.1 s at 11:52 on the studies' machine (1.7×; 2.6× like with like), 4.2 s against 2.9 s,
-    1.5×, at 06:30 on 6c04c55600, 4.5 s against 1.8 s, 2.5×, at 04:06 on 92f401d57f.
-    The counts are the same on all these builds (2845 iterations, 2651 pseudo-transient, 41111
-    relaxation steps). GEM takes 0.33 s up to the first peak (2 %, 20 steps) and 5.1 s after
-    it: past the peak every step meets rearrangements (481 relaxation steps and 33
-    pseudo-transient iterations per step on average). With `restart_first=False` (seeds 1–3,
-    a development run) the iterations fall from 2845, 2599, 3010 to 1960, 1889, 1441 but not
-    the time measurably: a 200-grain continuation iteration is cheap. Goal: 10× faster than DEM.
+- **FE² at the paper's cell size** (4 × 8 Q4, 200-grain cells, φ = 25°, 5 % in 20 steps): every
+  run completes the 5 % and peaks before the end: q = 0.3404, 0.6140 and 0.7842 MPa at
+  σ3 = 0.2, 0.3 and 0.4 MPa, φ' = 31.7° (paper 32.3°), c' = −0.024 MPa (paper 0.049);
+  tan φ'/tan φ = 1.33 (paper 1.36, Caquot π/2 = 1.571). 1168, 462 and 383 Newton iterations;
+  the cells follow stalled iterates in 50, 15 and 15 sub-steps (32, 5 and 5 at the smallest).
+  q at 5 %: 0.263, 0.450 and 0.436 MPa. One cell at 0.2 MPa comes apart at 4.75 % (the tables'
+  "cells come apart" column). With `--follow-tol 1e-2` the peaks are the same to 1e-4 MPa
+  (0.3405, 0.6140, 0.7842), with 441, 200 and 233 Newton iterations and no following at the
+  smallest sub-step. With φ = 15°: 0.2681, 0.4434 and 0.5931 MPa, φ' = 26.6° (paper 27.2°).
+  On the coarse 2 × 4 mesh: φ' = 32.4° with 100-grain cells; with 50-grain cells (to 4 %)
+  37.6° and 30.0° at φ = 25° and 15°. Small cells and a coarse mesh overestimate the strength
+  (in the particle-count study the 50-grain seed-1 cell, the one these runs use at 0.2 MPa,
+  reaches σ1/σ3 = 2.88 by 1.6 %, the 1600-grain cells 2.62 on average).
+- **Mesh study** (50-grain cells, 4 % in 16 steps). Identical cells: peaks 0.762, 0.499, 0.430
+  and 0.388 MPa from 1 × 2 to 8 × 16 (the first three at the last step: lower bounds); up to
+  1 % the coarser meshes are within 0.7–6.4 % of the 8 × 16 curve. The 8 × 16 run stood in step
+  6 on ae9d55f2bf: a diverging macro iterate asked cells for strain increments of 2–11, each
+  taking up to 281 s. Resumed at step 5 on 3d8d1a37ef, which refuses increments beyond 0.5, it
+  completes the 4 % (two increments refused, in steps 6 and 9; 1527 Newton iterations,
+  q = 0.359 MPa at 4 %). Heterogeneous cells: peaks 0.699, 0.440, 0.414 and 0.377 MPa, every
+  mesh completes the 4 % (8 × 16: 2 cells come apart from 3.25 %); up to 1 % within
+  1.1–10.7 %. Past the peak the curve depends on the mesh, as the paper's unregularised model
+  predicts.
+- **A strip footing against plasticity** (footing_study.py, beyond the paper): a rigid rough
+  footing pushed into a weightless layer under p0 = 0.2 MPa, 50-grain cells, s/B to 0.5. The
+  footing pressure peaks at q/p0 = 21.7 (6 × 4 Q4) and 18.1 (12 × 8), both at s/B = 36 %; a
+  24 × 16 development run (stopped at s/B = 34 %, on the build before `max_increment`) reached
+  14.6 at 31 %. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
+  falls as the mesh is refined and the strain gathers under the footing's edge: the
+  unregularised softening of the mesh study. The 12 × 8 run stops at s/B = 36 % (Newton did not
+  converge at the smallest sub-step while the cells followed the iterates), reported with its
+  converged steps.
+- **Shear bands from the cells** (localization_study.py): the condensed tangent of a 200-grain
+  cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
+  at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
+  and 0.4 MPa), then hovers about zero; the band it admits lies at 48–61° to σ3 (median of the
+  losing steps 49–54°), between Roscoe (48–52°) and Coulomb (57–61°), like the DEM specimen's
+  bands (50°/56°; 46°/49° post-peak). In the FE² runs the first Gauss points lose it before
+  every peak: the macro problem is then no longer elliptic there (unregularised, as the paper
+  says).
+- **Against a 5000-disk DEM specimen** at 0.2 MPa (specimen_dem_study.py, with the FE² runs of
+  d5cadb574f): FE² at the paper's cell size follows it up to 1 % axial strain and peaks 9 %
+  above it (10 % on this build: 0.3404 against 0.310 MPa), at 2.50 % against 1.40 %. Coarser
+  FE² meshes overestimate the DEM peak more (1.37–1.65×). The DEM specimen forms an X of bands
+  at 50°/56°; no FE² run forms a clear band (band contrast at most 1.82 against the DEM's 3.71).
+- **Speed** (the goals are not met). A 200-grain GEM biaxial curve to 10 % (bench_cell.py,
+  2026-12-21 18:21) takes 2.99 s of solves against 1.16 s for the YADE DEM curve of the same
+  pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the peak): GEM is
+  2.6× slower (2.1× at 17:23, the machine's speed drifting), against a goal of 10× faster. It
+  takes 0.14 s to the first peak; past it every step meets rearrangements (481 relaxation steps
+  and 33 pseudo-transient iterations per step on average). FE² against YADE FEMxDEM
+  (bench_fe2.py, 19:40, the peer measured in the same run on its own reduced problem and
+  cells): 16.9× faster on the reduced problem, with our cells in equilibrium to 7e-9 against
+  the peer's 0.027; extrapolated to the peer's 512 cells, 12.8× over the first 5 steps and
+  **0.91× over its whole path of 100 steps to 10 %** (goal 20×): past the peak our step costs
+  14× its pre-peak cost, the peer's does not grow. Where that time goes: the whole-path trial
+  profile (fe2_trial_profile.py --path, 476a1fa467): 7 % of the cell trials take 57 % of the
+  cell time, each after two failing pseudo-transient continuations before the dissipative
+  relaxation settles it.
 
 """
 
