@@ -47,37 +47,38 @@ def test_pack_cells_batch_writes_a_cell_a_scene_and_its_structure(tmp_path):
     assert not np.allclose(a.radii, b.radii)  # two seeds, two packings
 
 
-def test_fe2_biaxial_batch_runs_one_job_a_line(tmp_path):
+def fe2_batch(tmp_path, rows, script):
+    """Runs an FE² batch script on a table of jobs of 2 steps each (``rows``: description -> the
+    other columns' values) and checks every job's outputs; returns each job's summary."""
     out = tmp_path / "runs"
-    table = ("description sigma3 law mesh steps axialStrain growAfter outDir\n"
-             f"s1 1e5 'toy' '1x2' 2 0.01 0 '{out}'\n"
-             f"s2 2e5 'toy' '1x2' 2 0.01 2 '{out}'\n")
-    yade_batch(tmp_path, table, "fe2_biaxial.py")
-    peaks = {}
-    for name in ("s1", "s2"):
-        summaries = glob.glob(str(out / name / "summary.*.json"))
-        assert len(summaries) == 1, f"no summary for job {name}"
-        summary = json.load(open(summaries[0]))
-        rows = open(out / name / "curve.csv").read().splitlines()
-        assert len(rows) == 1 + 3 and summary["steps"] == 2  # header, the initial state, 2 steps
+    columns = next(iter(rows.values())).keys()
+    table = "description " + " ".join(columns) + " outDir\n" + "".join(
+        f"{name} " + " ".join(values.values()) + f" '{out}'\n" for name, values in rows.items())
+    yade_batch(tmp_path, table, script)
+    summaries = {}
+    for name in rows:
+        found = glob.glob(str(out / name / "summary.*.json"))
+        assert len(found) == 1, f"no summary for job {name}"
+        summary = json.load(open(found[0]))
+        lines = open(out / name / "curve.csv").read().splitlines()
+        assert len(lines) == 1 + 3 and summary["steps"] == 2  # header, the initial state, 2 steps
         assert os.path.exists(out / name / "mesh.pvd") and os.path.exists(out / name / "curve.png")
-        peaks[name] = summary["peak_deviator"]
-    assert 0 < peaks["s1"] < peaks["s2"]  # pressure dependence of the toy law's strength
+        summaries[name] = summary
+    return summaries
+
+
+def test_fe2_biaxial_batch_runs_one_job_a_line(tmp_path):
+    jobs = fe2_batch(tmp_path, {
+        "s1": {"sigma3": "1e5", "law": "'toy'", "mesh": "'1x2'", "steps": "2", "axialStrain": "0.01", "growAfter": "0"},
+        "s2": {"sigma3": "2e5", "law": "'toy'", "mesh": "'1x2'", "steps": "2", "axialStrain": "0.01", "growAfter": "2"},
+    }, "fe2_biaxial.py")
+    assert 0 < jobs["s1"]["peak_deviator"] < jobs["s2"]["peak_deviator"]  # the toy law's strength grows with σ3
 
 
 def test_fe2_footing_batch_runs_one_job_a_line(tmp_path):
-    out = tmp_path / "runs"
-    table = ("description surcharge law mesh steps settlement outDir\n"
-             f"p1 1e5 'toy' '3x2' 2 0.02 '{out}'\n"
-             f"p2 2e5 'toy' '3x2' 2 0.02 '{out}'\n")
-    yade_batch(tmp_path, table, "fe2_footing.py")
-    pressure = {}
-    for name in ("p1", "p2"):
-        summaries = glob.glob(str(out / name / "summary.*.json"))
-        assert len(summaries) == 1, f"no summary for job {name}"
-        summary = json.load(open(summaries[0]))
-        rows = open(out / name / "curve.csv").read().splitlines()
-        assert len(rows) == 1 + 3 and summary["steps"] == 2  # header, the initial state, 2 steps
-        assert os.path.exists(out / name / "mesh.pvd") and os.path.exists(out / name / "curve.png")
-        pressure[name] = summary["peak_footing_pressure"]
-    assert 1e5 < pressure["p1"] < pressure["p2"]  # the surcharge's pressure plus the toy law's response
+    jobs = fe2_batch(tmp_path, {
+        "p1": {"surcharge": "1e5", "law": "'toy'", "mesh": "'3x2'", "steps": "2", "settlement": "0.02"},
+        "p2": {"surcharge": "2e5", "law": "'toy'", "mesh": "'3x2'", "steps": "2", "settlement": "0.02"},
+    }, "fe2_footing.py")
+    # the surcharge's pressure plus the toy law's response, which grows with the pressure
+    assert 1e5 < jobs["p1"]["peak_footing_pressure"] < jobs["p2"]["peak_footing_pressure"]
