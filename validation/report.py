@@ -197,8 +197,10 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   `gem_vs_dem.py` and `localization_study.py` (cell-level, d5cadb574f: later builds give the
   same GEM curves to the last bit), the `--accept-tol` variants (identical to the default run
   figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
-  d5cadb574f), `peer_study.py`, the trial profiles, `grow_after_study.py` and the audit of the
-  FE² cells (476a1fa467 and earlier). The headers of the studies' tables give each one's build.
+  d5cadb574f), `peer_study.py`, the trial profiles and `grow_after_study.py` (476a1fa467 and
+  earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
+  overlapping pair of grains without a contact among 637 888. The headers of the studies'
+  tables give each one's build.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
 - **Cell size.**
   - E and ν scatter less than in the paper, so our cells converge with N sooner:
@@ -246,8 +248,8 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
 - **A strip footing against plasticity** (footing_study.py, beyond the paper): a rigid rough
   footing pushed into a weightless layer under p0 = 0.2 MPa, 50-grain cells, s/B to 0.5. The
   footing pressure peaks at q/p0 = 21.7 (6 × 4 Q4) and 18.1 (12 × 8), both at s/B = 36 %; a
-  24 × 16 development run (stopped at s/B = 34 %, on the build before `max_increment`) reached
-  14.6 at 31 %. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
+  24 × 16 run on 3d8d1a37ef (stopped at s/B = 39 % to land the session, not in the table)
+  peaked at 14.5 at 30 % and fell to 7.7 as cells came apart. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
   falls as the mesh is refined and the strain gathers under the footing's edge: the
   unregularised softening of the mesh study. The 12 × 8 run stops at s/B = 36 % (Newton did not
   converge at the smallest sub-step while the cells followed the iterates), reported with its
