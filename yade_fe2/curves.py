@@ -60,24 +60,26 @@ def derived(strain, stress, area_ratio):
 
 
 class CurveWriter:
-    """Append rows of :data:`COLUMNS` to a CSV file, flushed after each row.
+    """Append rows of ``columns`` (default :data:`NAMES`, an element test's) to a CSV file,
+    flushed after each row.
 
     A resumed test opens the file with ``append=True`` and continues it.
     """
 
-    def __init__(self, path, append=False):
+    def __init__(self, path, append=False, columns=NAMES):
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         fresh = not (append and os.path.exists(path))
         self.path = path
+        self.columns = tuple(columns)
         self._file = open(path, "w" if fresh else "a", newline="")
         self._writer = csv.writer(self._file)
         if fresh:
-            self._writer.writerow(NAMES)
+            self._writer.writerow(self.columns)
             self._file.flush()
 
     def write(self, row):
-        """Write one row given as a dict with every name of :data:`NAMES`."""
-        self._writer.writerow([repr(float(row[n])) if n != "step" else int(row[n]) for n in NAMES])
+        """Write one row given as a dict with every name of ``columns``."""
+        self._writer.writerow([repr(float(row[n])) if n != "step" else int(row[n]) for n in self.columns])
         self._file.flush()
 
     def close(self):

@@ -6,28 +6,26 @@ curve observer and its named Gauss points, then calls :func:`run_case`.
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import glob
+import inspect
 import math
 import os
 
 import numpy as np
 
+from ..curves import CurveWriter
 from ..errors import InputError
 from .driver import run_problem
-from .model import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
 __all__ = ["SOLVER_DEFAULTS", "CurveObserver", "split_case", "cell_points", "run_case", "solver_summary"]
 
 #: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.model.Solver`, with
-#: their defaults.
-SOLVER_DEFAULTS = {
-    "tol": 1e-6, "max_iter": 20, "max_cutbacks": 6, "accept_tol": None, "follow_tol": FOLLOW_TOL,
-    "last_follow_tol": LAST_FOLLOW_TOL, "line_search": LINE_SEARCH, "collapse_jump": COLLAPSE_JUMP,
-    "last_follow_iter": None, "max_strain_change": MAX_STRAIN_CHANGE, "grow_after": None,
-}
+#: their defaults (those of :func:`~yade_fe2.fe2.driver.run_problem`).
+SOLVER_DEFAULTS = {name: inspect.signature(run_problem).parameters[name].default for name in (
+    "tol", "max_iter", "max_cutbacks", "accept_tol", "follow_tol", "last_follow_tol", "line_search",
+    "collapse_jump", "last_follow_iter", "max_strain_change", "grow_after")}
 
 #: Solver settings that enter a run's configuration (compared on resume) only where they differ
 #: from their defaults, so that a run stopped before the setting existed resumes as if it had had
@@ -54,7 +52,7 @@ class CurveObserver:
         self.case = case
         self.columns = tuple(columns)
         self.rows = []
-        self._file = None
+        self._writer = None
 
     def quantities(self, rec):
         """The case's own columns of the step record ``rec`` (a dict)."""
@@ -73,29 +71,22 @@ class CurveObserver:
 
     def start(self, solver, state):
         self.rows = [] if state is None else [dict(r) for r in state]
-        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-        self._file = open(self.path, "w", newline="")
-        self._csv = csv.writer(self._file)
-        self._csv.writerow(self.columns)
+        self._writer = CurveWriter(self.path, columns=self.columns)
         for r in self.rows:
-            self._write(r)
-
-    def _write(self, r):
-        self._csv.writerow([int(r[n]) if n == "step" else repr(float(r[n])) for n in self.columns])
-        self._file.flush()
+            self._writer.write(r)
 
     def record(self, solver, rec):
         r = self.row(solver, rec)
         self.rows = [x for x in self.rows if x["step"] < rec.step] + [r]
-        self._write(r)
+        self._writer.write(r)
 
     def state(self):
         return [dict(r) for r in self.rows]
 
     def finish(self, solver):
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
 
 def split_case(cls, case, kw):
