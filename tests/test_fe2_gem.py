@@ -7,7 +7,7 @@ import pytest
 from yade_fe2.curves import read_curve
 from yade_fe2.fe2 import run_biaxial
 from yade_fe2.fe2.biaxial import GemFactory
-from yade_fe2.fe2.model import no_stiffness
+from yade_fe2.fe2.solver import no_stiffness
 from yade_fe2.localization import ellipticity
 
 S3 = 2.0e5

@@ -127,14 +127,15 @@ def solver_key():
 
 
 def macro_key():
-    """Short hash of the FE² macro solver (yade_fe2/fe2/model.py), kept beside the GEM build in
+    """Short hash of the FE² macro solver (yade_fe2/fe2/solver.py), kept beside the GEM build in
     an FE² run's ``builds.json``: its rules for stalled Newton iterations change the post-peak
-    path too."""
+    path too. Until 2026-12-21 the solver was in yade_fe2/fe2/model.py, and runs made before
+    carry that file's hash (model.py cd2be6b7e9 holds the same solver as solver.py 051eb49ca0)."""
     import hashlib
 
-    import yade_fe2.fe2.model as model
+    import yade_fe2.fe2.solver as solver
 
-    with open(model.__file__, "rb") as f:
+    with open(solver.__file__, "rb") as f:
         return hashlib.sha1(f.read()).hexdigest()[:10]
 
 
@@ -398,7 +399,7 @@ def fe2_builds(out):
 
 def fe2_followed_steps(out):
     """(Sub-)steps of the FE² run in ``out`` (to its last checkpoint) that converged with the cells
-    following the Newton iterates (:class:`yade_fe2.fe2.model.Solver`), and how many of them
+    following the Newton iterates (:class:`yade_fe2.fe2.solver.Solver`), and how many of them
     followed at the smallest sub-step, from up to ``last_follow_tol``: ``(all, last)``."""
     from yade_fe2.fe2.checkpoint import load_checkpoint
 
@@ -408,7 +409,7 @@ def fe2_followed_steps(out):
 
 def fe2_collapses(out):
     """Collapsed cells of the FE² run in ``out`` (to its last checkpoint) that the points followed
-    at the smallest sub-step (:class:`yade_fe2.fe2.model.Solver`, ``collapse_jump``):
+    at the smallest sub-step (:class:`yade_fe2.fe2.solver.Solver`, ``collapse_jump``):
     ``{"steps": sub-steps followed for a collapse, "points": the Gauss points}``; runs made
     before the rule count none."""
     from yade_fe2.fe2.checkpoint import load_checkpoint
@@ -427,12 +428,12 @@ def fe2_collapses_cell(collapses):
 
 def fe2_cells_apart(out, curve):
     """Gauss points of the FE² run in ``out`` whose cells came apart (a zero committed tangent,
-    :func:`yade_fe2.fe2.model.no_stiffness`), from the tangents in its ``results.h5`` (so runs
+    :func:`yade_fe2.fe2.solver.no_stiffness`), from the tangents in its ``results.h5`` (so runs
     made before the solver reported them count too), or None without that file:
     ``{"max": most points at a step, "steps": steps with any, "first_axial_strain": None or ε_y}``."""
     import h5py
 
-    from yade_fe2.fe2.model import no_stiffness
+    from yade_fe2.fe2.solver import no_stiffness
 
     path = os.path.join(out, "results.h5")
     if not os.path.exists(path):

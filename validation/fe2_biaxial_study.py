@@ -51,7 +51,7 @@ def main(argv=None):
                          "the iterates (run_biaxial's follow_tol; default: the solver's FOLLOW_TOL, 0: never); "
                          "another value puts the results in a folder suffixed _follow<tol>")
     args = ap.parse_args(argv)
-    from yade_fe2.fe2.model import FOLLOW_TOL, LAST_FOLLOW_TOL
+    from yade_fe2.fe2.solver import FOLLOW_TOL, LAST_FOLLOW_TOL
 
     follow = FOLLOW_TOL if args.follow_tol is None else args.follow_tol or None
     q = args.quick
@@ -179,12 +179,12 @@ def main(argv=None):
              "points to the σ3 direction, and the share of the specimen whose cells admit one (largest over the "
              "run, and at the end). 'not logged': a run made before the log existed.", "",
              "Cells come apart: Gauss points whose cell has no load-bearing contact left (a zero stress and "
-             "tangent, yade_fe2.fe2.model.no_stiffness, from the run's results.h5): where the macro strain "
+             "tangent, yade_fe2.fe2.solver.no_stiffness, from the run's results.h5): where the macro strain "
              "expands a cell past its loosest packing, as it does in a dilating band of elements; the most at "
              "one step, the steps with any and the first.", "",
              "Collapsed cells followed: sub-steps where Newton stalled at the smallest sub-step because a cell "
              "collapsed (its stress jumped by more than 0.1 of its pressure beyond its tangent's prediction), so "
-             "the cells followed the iterates (yade_fe2.fe2.model.Solver, collapse_jump), and the Gauss points "
+             "the cells followed the iterates (yade_fe2.fe2.solver.Solver, collapse_jump), and the Gauss points "
              "of those cells; 'none' also for runs made before the rule.", "",
              "Figures: curves.png (Fig. 16), mohr.png (Fig. 18), micro_*.png (Figs. 19–22, centre cell, "
              "first and last step), and each run's mesh.png / gamma_max.png (Fig. 17) in its output folder.", ""]

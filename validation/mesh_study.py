@@ -119,7 +119,7 @@ def main(argv=None):
              "load-bearing contact left (zero stress and tangent, from the run's results.h5; see "
              "fe2_biaxial_study.py). Collapsed cells followed: sub-steps where Newton stalled at the smallest "
              "sub-step because a cell collapsed (its stress jumped by more than 0.1 of its pressure beyond its "
-             "tangent's prediction), so the cells followed the iterates (yade_fe2.fe2.model.Solver, collapse_jump), "
+             "tangent's prediction), so the cells followed the iterates (yade_fe2.fe2.solver.Solver, collapse_jump), "
              "and the Gauss points of those cells.", ""]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(lines))

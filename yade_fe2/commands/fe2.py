@@ -77,22 +77,22 @@ def _add_common(b, mesh, save_cells="centre", cells_help="centre, none or i,j,k"
     g.add_argument("--follow-tol", type=float, default=None,
                    help="where Newton stalls at a residual of at most this, the cells follow the iterates "
                         "(committed after each) until Newton converges (default: the solver's, "
-                        "yade_fe2.fe2.model.FOLLOW_TOL; 0 turns it off)")
+                        "yade_fe2.fe2.solver.FOLLOW_TOL; 0 turns it off)")
     g.add_argument("--last-follow-tol", type=float, default=None,
                    help="the same limit at the smallest sub-step, where a stall would stop the run (default: "
-                        "the solver's, yade_fe2.fe2.model.LAST_FOLLOW_TOL; 0: --follow-tol there too)")
+                        "the solver's, yade_fe2.fe2.solver.LAST_FOLLOW_TOL; 0: --follow-tol there too)")
     g.add_argument("--line-search", type=int, default=0,
                    help="halvings of a Newton correction that makes a cell fail or multiplies the unbalanced "
                         "force more than tenfold (default 0: none; 4 is a usual choice)")
     g.add_argument("--max-strain-change", type=float, default=None,
                    help="largest change of a Gauss point's strain by one Newton correction at the smallest sub-step; "
-                        "larger ones are scaled down (default: the solver's, yade_fe2.fe2.model.MAX_STRAIN_CHANGE; 0: no limit)")
+                        "larger ones are scaled down (default: the solver's, yade_fe2.fe2.solver.MAX_STRAIN_CHANGE; 0: no limit)")
     g.add_argument("--last-follow-iter", type=int, default=None,
                    help="iterations allowed while the cells follow at the smallest sub-step (default 3 x --max-iter)")
     g.add_argument("--collapse-jump", type=float, default=None,
                    help="at the smallest sub-step the cells also follow a stalled iterate where a cell has "
                         "collapsed: its stress jumped by more than this fraction of its pressure beyond its "
-                        "tangent's prediction (default: the solver's, yade_fe2.fe2.model.COLLAPSE_JUMP; 0: never)")
+                        "tangent's prediction (default: the solver's, yade_fe2.fe2.solver.COLLAPSE_JUMP; 0: never)")
     g.add_argument("--workers", type=int, default=1, help="worker processes owning the points (default 1: serial)")
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")

@@ -332,7 +332,7 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
     vtk, hdf5, plots, plot_every
         Output switches; PNGs every ``plot_every`` steps (default steps/10) and at the end.
     tol, max_iter, max_cutbacks, accept_tol, follow_tol, last_follow_tol
-        Newton tolerance, iterations and cutbacks (:class:`~yade_fe2.fe2.model.Solver`);
+        Newton tolerance, iterations and cutbacks (:class:`~yade_fe2.fe2.solver.Solver`);
         where Newton stalls at a residual of at most ``follow_tol`` (None: never; at the
         smallest sub-step ``last_follow_tol``), the cells follow the iterates to convergence
         (steps counted as ``followed_steps``, those at the smallest sub-step also as

@@ -5,7 +5,7 @@ import os
 
 from ..errors import InputError
 from .checkpoint import load_checkpoint
-from .model import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Solver
+from .solver import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Solver
 from .points import make_points
 
 __all__ = ["run_problem"]
@@ -52,7 +52,7 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
         Output writers, or ``points -> list`` of them (for writers that need the point set).
     tol, max_iter, max_cutbacks, progress, accept_tol, follow_tol, last_follow_tol, line_search, collapse_jump,
     last_follow_iter, max_strain_change, grow_after
-        See :class:`~yade_fe2.fe2.model.Solver`.
+        See :class:`~yade_fe2.fe2.solver.Solver`.
 
     Returns
     -------

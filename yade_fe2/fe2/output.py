@@ -1,7 +1,7 @@
 """Outputs of FE² runs, written as the run goes: VTK series for ParaView, HDF5, PNG plots and
 snapshots of GEM cells.
 
-Each writer is an *observer* of :class:`~yade_fe2.fe2.model.Solver`: ``start(solver, state)``
+Each writer is an *observer* of :class:`~yade_fe2.fe2.solver.Solver`: ``start(solver, state)``
 (``state`` is what its ``state()`` returned at the checkpoint being resumed, or None;
 ``solver.resumed`` tells a resumed run from a fresh one), ``record(solver, rec)`` after every converged load step (step 0: the initial state),
 ``finish(solver)``, and a ``name``. Every file is written through a temporary file and

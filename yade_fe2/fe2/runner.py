@@ -21,7 +21,7 @@ from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSerie
 
 __all__ = ["SOLVER_DEFAULTS", "CurveObserver", "split_case", "cell_points", "run_case", "solver_summary"]
 
-#: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.model.Solver`, with
+#: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.solver.Solver`, with
 #: their defaults (those of :func:`~yade_fe2.fe2.driver.run_problem`).
 SOLVER_DEFAULTS = {name: inspect.signature(run_problem).parameters[name].default for name in (
     "tol", "max_iter", "max_cutbacks", "accept_tol", "follow_tol", "last_follow_tol", "line_search",
@@ -29,7 +29,7 @@ SOLVER_DEFAULTS = {name: inspect.signature(run_problem).parameters[name].default
 
 #: Solver settings that enter a run's configuration (compared on resume) only where they differ
 #: from their defaults, so that a run stopped before the setting existed resumes as if it had had
-#: it (see :class:`~yade_fe2.fe2.model.Solver`).
+#: it (see :class:`~yade_fe2.fe2.solver.Solver`).
 _CONFIG_IF_CHANGED = ("last_follow_tol", "line_search", "collapse_jump", "last_follow_iter",
                       "max_strain_change", "grow_after")
 
