@@ -155,27 +155,51 @@ def _raise_first_error(results):
 
 
 class PointSet:
-    """Base class: the interface shared by the serial, process and MPI point sets."""
+    """Base class: the interface shared by the serial, process and MPI point sets.
+
+    The laws live in blocks of points (one block in this process for a serial set, one per
+    worker process or MPI rank); a subclass gives ``n``, ``blocks`` (the point indices of each
+    block, in order) and :meth:`_call`, and every operation below runs through it."""
 
     n: int
+    blocks: list
     #: committed stress (n, 3)
     stress: np.ndarray
     #: True where the macro model runs (always, except on MPI ranks other than 0)
     is_root = True
 
-    def trial(self, dstrain):
+    def _call(self, cmd, args):
+        """The :class:`_Block` method ``cmd`` on every block, with ``args`` one per block; the
+        blocks' results in order (an exception a block raised is raised here)."""
         raise NotImplementedError
 
+    def trial(self, dstrain):
+        """Every law's trial of its strain increment (``dstrain``, ``(n, 3)``, from the committed
+        state): ``(stress (n, 3), tangent (n, 3, 3))``. Raises :class:`ConvergenceError` for
+        the first point (by index) that failed, after every point has solved its trial."""
+        d = self._check(dstrain)
+        results = self._call("trial", [d[b] for b in self.blocks])
+        _raise_first_error(results)
+        stress = np.concatenate([r[1] for r in results]).reshape(-1, 3)
+        tangent = np.concatenate([r[2] for r in results]).reshape(-1, 3, 3)
+        self._last = stress
+        return stress.copy(), tangent
+
     def commit(self):
-        raise NotImplementedError
+        """Every law accepts its last trial."""
+        if self._last is None:
+            raise RuntimeError("commit() called before a successful trial()")
+        self._each("commit")
+        self.stress, self._last, self._kept = self._last, None, None
 
     def snapshot(self):
         """Keep a copy of every committed law (where it lives), for :meth:`rollback`."""
-        raise NotImplementedError
+        self._each("snapshot")
 
     def rollback(self):
         """Return every law to its state at the last :meth:`snapshot`."""
-        raise NotImplementedError
+        parts = self._each("rollback")
+        self.stress, self._last, self._kept = np.concatenate(parts).reshape(-1, 3), None, None
 
     def keep(self):
         """Every law keeps its last trial apart from later trials, for :meth:`restore`; False
@@ -194,16 +218,20 @@ class PointSet:
 
     def _each(self, cmd):
         """``cmd`` on every block of laws (no argument); the blocks' results."""
-        raise NotImplementedError
+        return self._call(cmd, [None] * len(self.blocks))
 
     def fields(self):
-        raise NotImplementedError
+        """The laws' scalar fields (``law.fields()``) as ``{name: (n,) array}``, NaN where a law
+        has no such field."""
+        return _merge_fields([d for part in self._each("fields") for d in part], self.n)
 
     def states(self):
-        raise NotImplementedError
+        """Every law pickled, in point order (``states=`` of the constructors restores them)."""
+        return [s for part in self._each("states") for s in part]
 
     def save_cells(self, requests):
-        raise NotImplementedError
+        """Save the cells of the points ``requests`` (``{point: path}``); the points saved."""
+        return sorted(i for part in self._call("save_cells", [requests] * len(self.blocks)) for i in part)
 
     def close(self):
         pass
@@ -226,39 +254,13 @@ class SerialPoints(PointSet):
 
     def __init__(self, factory, n, states=None):
         self.n = int(n)
-        self.block = _Block(np.arange(self.n), factory, states)
+        self.blocks = [np.arange(self.n)]
+        self.block = _Block(self.blocks[0], factory, states)
         self.stress = self.block.stress()
         self._last = None
 
-    def trial(self, dstrain):
-        result = self.block.trial(self._check(dstrain))
-        _raise_first_error([result])
-        self._last = result[1]
-        return result[1].copy(), result[2]
-
-    def commit(self):
-        if self._last is None:
-            raise RuntimeError("commit() called before a successful trial()")
-        self.block.commit()
-        self.stress, self._last, self._kept = self._last, None, None
-
-    def snapshot(self):
-        self.block.snapshot()
-
-    def rollback(self):
-        self.stress, self._last, self._kept = self.block.rollback(), None, None
-
-    def _each(self, cmd):
-        return [getattr(self.block, cmd)()]
-
-    def fields(self):
-        return _merge_fields(self.block.fields(), self.n)
-
-    def states(self):
-        return self.block.states()
-
-    def save_cells(self, requests):
-        return self.block.save_cells(requests)
+    def _call(self, cmd, args):
+        return [getattr(self.block, cmd)(arg) for arg in args]
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,41 +386,6 @@ class ProcessPoints(PointSet):
             conn.send((cmd, arg))
         return [self._recv(k)[1] for k in range(len(self._conns))]
 
-    def trial(self, dstrain):
-        d = self._check(dstrain)
-        results = self._call("trial", [d[b] for b in self.blocks])
-        _raise_first_error(results)
-        stress = np.concatenate([r[1] for r in results])
-        tangent = np.concatenate([r[2] for r in results])
-        self._last = stress
-        return stress.copy(), tangent
-
-    def commit(self):
-        if self._last is None:
-            raise RuntimeError("commit() called before a successful trial()")
-        self._each("commit")
-        self.stress, self._last, self._kept = self._last, None, None
-
-    def snapshot(self):
-        self._each("snapshot")
-
-    def rollback(self):
-        self.stress = np.concatenate(self._each("rollback")).reshape(-1, 3)
-        self._last = self._kept = None
-
-    def _each(self, cmd):
-        return self._call(cmd, [None] * len(self.blocks))
-
-    def fields(self):
-        parts = self._each("fields")
-        return _merge_fields([d for part in parts for d in part], self.n)
-
-    def states(self):
-        return [s for part in self._each("states") for s in part]
-
-    def save_cells(self, requests):
-        return sorted(i for part in self._call("save_cells", [requests] * len(self.blocks)) for i in part)
-
     def close(self):
         for conn in self._conns:
             try:
@@ -482,7 +449,12 @@ class MPIPoints(PointSet):
         """Run ``cmd`` on every rank (rank 0 only); ``args`` one per rank."""
         self.comm.bcast(cmd, root=0)
         arg = self.comm.scatter(args, root=0)
-        return self.comm.gather(self._run(cmd, arg), root=0)
+        out = []
+        for k, r in enumerate(self.comm.gather(self._run(cmd, arg), root=0)):
+            if r[0] == "exception":
+                raise _unpack_exception(r, f"MPI rank {k}")
+            out.append(r[1])
+        return out
 
     def _run(self, cmd, arg):
         try:
@@ -500,50 +472,6 @@ class MPIPoints(PointSet):
                 break
             arg = self.comm.scatter(None, root=0)
             self.comm.gather(self._run(cmd, arg), root=0)
-
-    def _results(self, replies):
-        out = []
-        for k, r in enumerate(replies):
-            if r[0] == "exception":
-                raise _unpack_exception(r, f"MPI rank {k}")
-            out.append(r[1])
-        return out
-
-    def trial(self, dstrain):
-        d = self._check(dstrain)
-        results = self._results(self._call("trial", [d[b] for b in self.blocks]))
-        _raise_first_error(results)
-        stress = np.concatenate([r[1] for r in results]).reshape(-1, 3)
-        tangent = np.concatenate([r[2] for r in results]).reshape(-1, 3, 3)
-        self._last = stress
-        return stress.copy(), tangent
-
-    def commit(self):
-        if self._last is None:
-            raise RuntimeError("commit() called before a successful trial()")
-        self._each("commit")
-        self.stress, self._last, self._kept = self._last, None, None
-
-    def snapshot(self):
-        self._each("snapshot")
-
-    def rollback(self):
-        parts = self._each("rollback")
-        self.stress, self._last, self._kept = np.concatenate(parts).reshape(-1, 3), None, None
-
-    def _each(self, cmd):
-        return self._results(self._call(cmd, [None] * len(self.blocks)))
-
-    def fields(self):
-        parts = self._each("fields")
-        return _merge_fields([d for part in parts for d in part], self.n)
-
-    def states(self):
-        return [s for part in self._each("states") for s in part]
-
-    def save_cells(self, requests):
-        parts = self._results(self._call("save_cells", [requests] * len(self.blocks)))
-        return sorted(i for part in parts for i in part)
 
     def close(self):
         if self.is_root and not self._closed:
