@@ -35,7 +35,7 @@ from ..curves import NAMES, derived
 from ..errors import InputError
 from .laws import HyperbolicElastic, LinearElastic, isotropic_stress
 from .model import ELEMENTS, Model
-from .runner import CurveObserver, cell_points, run_case, solver_summary, split_case
+from .runner import CurveObserver, case_summary, cell_points, run_case, split_case
 
 __all__ = ["BiaxialCase", "biaxial_model", "parse_mesh", "BiaxialCurve", "ElasticFactory",
            "HyperbolicFactory", "GemFactory", "law_factory", "resolve_factory", "run_biaxial", "LAWS"]
@@ -376,26 +376,12 @@ def run_biaxial(out, case=None, *, law="elastic", factory=None, grains=200, seed
                     cells=cells, **kw)
     if done is None:
         return None
-    solver, localization = done
     rows = curve.rows
-    q = np.array([r["q"] for r in rows])
-    k = int(np.argmax(q))
-    counts = solver_summary(solver, localization, model)
-
-    def axial_strain_at(step):
-        return None if step is None else float(-next(r["eyy"] for r in rows if r["step"] == step))
-
+    k = int(np.argmax([r["q"] for r in rows]))
     return {
-        "out": out,
-        "peak_deviator": float(q[k]),
+        **case_summary(out, done, model, curve, cells, ("axial_strain", lambda r: -r["eyy"])),
+        "peak_deviator": float(rows[k]["q"]),
         "axial_strain_at_peak": float(-rows[k]["eyy"]),
         "peak_stress_ratio": float(rows[k]["stress_ratio"]),
         "final_ev": float(rows[-1]["ev"]),
-        "wall_time": float(rows[-1]["wall_time"]),
-        "newton_iterations": int(sum(r["iterations"] for r in rows)),
-        "steps": case.steps,
-        **counts,
-        "cells_saved": cells,
-        "ellipticity_lost_axial_strain": axial_strain_at(counts["ellipticity_lost_step"]),
-        "no_stiffness_first_axial_strain": axial_strain_at(counts["no_stiffness_first_step"]),
     }

@@ -31,7 +31,7 @@ import skfem
 from ..errors import InputError
 from .biaxial import parse_mesh, resolve_factory
 from .model import ELEMENTS, Model
-from .runner import CurveObserver, cell_points, run_case, solver_summary, split_case
+from .runner import CurveObserver, case_summary, cell_points, run_case, split_case
 
 __all__ = ["FootingCase", "footing_model", "FootingCurve", "run_footing", "prandtl_nq", "COLUMNS"]
 
@@ -167,26 +167,12 @@ def run_footing(out, case=None, *, law="elastic", factory=None, grains=200, seed
                     cells=cells, **kw)
     if done is None:
         return None
-    solver, localization = done
     rows = curve.rows
-    q = np.array([r["footing_pressure"] for r in rows])
-    k = int(np.argmax(q))
-    counts = solver_summary(solver, localization, model)
-
-    def ratio_at(step):
-        return None if step is None else float(next(r["settlement_ratio"] for r in rows if r["step"] == step))
-
+    k = int(np.argmax([r["footing_pressure"] for r in rows]))
     return {
-        "out": out,
-        "peak_footing_pressure": float(q[k]),
+        **case_summary(out, done, model, curve, cells, ("settlement_ratio", lambda r: r["settlement_ratio"])),
+        "peak_footing_pressure": float(rows[k]["footing_pressure"]),
         "peak_pressure_ratio": float(rows[k]["pressure_ratio"]),
         "settlement_ratio_at_peak": float(rows[k]["settlement_ratio"]),
         "final_pressure_ratio": float(rows[-1]["pressure_ratio"]),
-        "wall_time": float(rows[-1]["wall_time"]),
-        "newton_iterations": int(sum(r["iterations"] for r in rows)),
-        "steps": case.steps,
-        **counts,
-        "cells_saved": cells,
-        "ellipticity_lost_settlement_ratio": ratio_at(counts["ellipticity_lost_step"]),
-        "no_stiffness_first_settlement_ratio": ratio_at(counts["no_stiffness_first_step"]),
     }

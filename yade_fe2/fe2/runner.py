@@ -19,7 +19,7 @@ from ..errors import InputError
 from .driver import run_problem
 from .output import CellSnapshots, Hdf5Results, LocalizationLog, Plots, VtkSeries
 
-__all__ = ["SOLVER_DEFAULTS", "CurveObserver", "split_case", "cell_points", "run_case", "solver_summary"]
+__all__ = ["SOLVER_DEFAULTS", "CurveObserver", "split_case", "cell_points", "run_case", "case_summary"]
 
 #: Keywords of :func:`run_case` passed on to the macro :class:`~yade_fe2.fe2.solver.Solver`, with
 #: their defaults (those of :func:`~yade_fe2.fe2.driver.run_problem`).
@@ -182,12 +182,30 @@ def run_case(out, model, factory, steps, curve, config, *, cells=(), mode="seria
     return None if solved is None else (solved, localization)
 
 
-def solver_summary(solver, localization, model):
-    """The counts every case's summary reports: cut-backs, followed and collapse steps, capped
-    corrections, loss of ellipticity, points without stiffness (cells come apart)."""
+def case_summary(out, done, model, curve, cells, where):
+    """The summary keys every case reports, from ``run_case``'s ``done`` and the case's
+    ``curve`` observer: the output folder, wall time, Newton iterations and steps; cut-backs,
+    followed and collapse steps, capped corrections (the macro rules); the loss of ellipticity
+    and the points without stiffness (cells come apart); the cells saved. ``where = (name,
+    position)`` names the load measure and gives it for a curve row (``("axial_strain", lambda
+    r: -r["eyy"])``): ``ellipticity_lost_<name>`` and ``no_stiffness_first_<name>`` are its
+    values at those steps."""
+    solver, localization = done
+    rows = curve.rows
     loss = localization.first_loss()
     slack = [(r["step"], len(r.get("no_stiffness_points", []))) for r in solver.records]
+    lost_step = None if loss is None else int(loss["step"])
+    slack_step = next((s for s, n in slack if n), None)
+    name, position = where
+
+    def at(step):
+        return None if step is None else float(position(next(r for r in rows if r["step"] == step)))
+
     return {
+        "out": out,
+        "wall_time": float(rows[-1]["wall_time"]),
+        "newton_iterations": int(sum(r["iterations"] for r in rows)),
+        "steps": solver.steps,
         "cutbacks": int(sum(r["cutbacks"] for r in solver.records)),
         "loose_steps": solver.loose_steps,
         "followed_steps": solver.followed_steps,
@@ -203,11 +221,14 @@ def solver_summary(solver, localization, model):
         "initial_residual": float(solver.initial_residual),
         "resumed": bool(solver.resumed),
         # first step where a point's tangent admits a shear band (None: none did)
-        "ellipticity_lost_step": None if loss is None else int(loss["step"]),
+        "ellipticity_lost_step": lost_step,
+        f"ellipticity_lost_{name}": at(lost_step),
         "band_angle_at_loss": None if loss is None else float(loss["mean_band_angle_lost"]),
         "max_lost_fraction": max((r["lost_fraction"] for r in localization.rows), default=0.0),
         # Gauss points whose tangent is zero (GEM cells come apart; Solver warns of them)
         "no_stiffness_steps": sum(1 for _, n in slack if n),
         "max_no_stiffness_points": max((n for _, n in slack), default=0),
-        "no_stiffness_first_step": next((s for s, n in slack if n), None),
+        "no_stiffness_first_step": slack_step,
+        f"no_stiffness_first_{name}": at(slack_step),
+        "cells_saved": cells,
     }
