@@ -17,6 +17,10 @@ iteration against one sparse factorization as the cell grows.
    factorization and 4-column solve by the core's own sparse LU (the block LU of src/block_lu.hpp,
    through ``_core.sparse_lu_solve``) of the stick stiffness matrix assembled in Python from the
    same contacts (3N x 3N, the pattern of the core's matrix).
+4. The floor: the 100 steps of 1. each as cheap as the one-iteration step of N = 200 in 3. (a force
+   evaluation, one factorization and the tangent), against the DEM run of 2. at its
+   rate-independent rate: how much faster than DEM a GEM converging in one iteration per step
+   could be.
 
 ``--quick``: GEM and DEM to 3 % in 30 steps, DEM at 3 rates, N up to 400.
 Results: a table on stdout, validation/results/bench_cell{,_quick}.md and .json.
@@ -187,6 +191,20 @@ def scaling(ns):
     return rows
 
 
+def floor_figures(scale, steps, dem_run, gem_solver):
+    """The cost floor of a GEM curve of ``steps`` steps: each step at least as dear as the
+    one-iteration step of the 200-grain cell in ``scale`` (a force evaluation, a factorization
+    and the tangent), against the DEM run at the rate-independent rate; None without either."""
+    row = next((r for r in scale if r["N"] == 200), None)
+    if row is None or dem_run is None:
+        return None
+    s = dem_run["summary"]
+    floor = steps * row["step_time"]
+    dem_solver = s["wall_time"] - s["record_time"]
+    return {"step_time": row["step_time"], "floor": floor, "dem_solver": dem_solver,
+            "dem_over_floor": dem_solver / floor, "gem_over_floor": gem_solver / floor}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 %% strain, 3 DEM rates, N <= 400")
@@ -298,6 +316,16 @@ def main(argv=None):
               + (f" (DEM solver {runs[chosen]['summary']['wall_time'] - runs[chosen]['summary']['record_time']:.2f} s "
                  f"vs GEM solver {gs['wall_time']:.2f} s; whole tests: DEM {runs[chosen]['summary']['wall_time']:.2f} s "
                  f"vs GEM {gem_elapsed:.2f} s)" if chosen else ""), ""]
+    floor = floor_figures(scale, steps, runs.get(chosen), gs["wall_time"])
+    if floor:
+        lines += [f"**The floor.** A GEM step that factorizes its stiffness once costs at least a force "
+                  f"evaluation, that factorization and the tangent (the one-iteration step of N = 200 in the last "
+                  f"table: {1e3 * floor['step_time']:.2f} ms on this cell; a step that reused an older "
+                  f"factorization could cost less). {steps} such steps take {floor['floor']:.2f} s: a GEM that "
+                  f"converged every step in one "
+                  f"Newton iteration would be at most {floor['dem_over_floor']:.1f}× faster than the DEM run above "
+                  f"(solver {floor['dem_solver']:.2f} s). The GEM solver took {gs['wall_time']:.2f} s, "
+                  f"{floor['gem_over_floor']:.1f}× the floor.", ""]
     lines += ["## Newton iteration vs one sparse factorization", "",
               "Mixed-control step of -1e-5 axial strain from the isotropic equilibrium; per iteration = "
               "(step time - time of a zero step) / iterations. `splu`: SciPy SuperLU (COLAMD) of the stick "
@@ -325,7 +353,7 @@ def main(argv=None):
         f.write(text + "\n")
     C.write_json({"build": build, "gem_summary": {k: v for k, v in gs.items() if k != "initial_tangent"}, "gem_steps": log,
                   "gem_failure": failure, "gem_elapsed": gem_elapsed, "dem": {str(I): runs[I]["summary"] for I in runs}, "halving": halving,
-                  "rate_independent_I": chosen, "scaling": scale},
+                  "rate_independent_I": chosen, "scaling": scale, "floor": floor},
                  os.path.join(C.RESULTS, name + ".json"))
     return 0
 
