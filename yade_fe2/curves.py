@@ -145,3 +145,54 @@ def biaxial_summary(curve, fit_strain=2.5e-4):
         "peak_friction_deg": math.degrees(math.asin((r - 1.0) / (r + 1.0))),
         "final_ev": float(curve["ev"][-1]),
     }
+
+
+def undrained_summary(curve, fit_strain=2.5e-4, liquefied_ratio=0.05):
+    """Figures of an undrained (constant-volume) biaxial curve: ``ε_yy`` compressive, the area
+    held, ``γ_xy = 0``.
+
+    For a dry cell this is the effective stress path of an undrained test of the saturated soil
+    with incompressible grains and water. The initial shear modulus assumes isotropic linear
+    elasticity, fitted over ``|eyy - eyy0| <= fit_strain``: ``G = Δq / (2 Δγmax)`` with
+    ``γmax = |εxx - εyy|`` (plane strain pure shear). A loose cell can lose its mean stress
+    (static liquefaction): the cell is *liquefied* once ``p <= liquefied_ratio × p0`` (a pore
+    pressure ratio ``r_u = 1 - p/p0`` of 0.95 by default); the stress ratio of such vanishing
+    stresses means nothing, so its peak is taken over the rows above that.
+
+    Returns
+    -------
+    dict
+        ``shear_modulus`` [Pa], ``initial_p`` [Pa], ``peak_q`` [Pa] and ``peak_q_axial_strain``,
+        ``peak_stress_ratio`` (max σ1/σ3 where not liquefied) with ``peak_axial_strain`` and
+        ``peak_friction_deg``, ``min_p`` and ``min_p_axial_strain`` (where the path turns from
+        contractive to dilative, if it does), ``liquefied_axial_strain`` (the first liquefied
+        row's, or None), ``final_p``, ``final_q``, ``max_ev`` (max ``|εv|``: the volume held).
+    """
+    eyy = -(curve["eyy"] - curve["eyy"][0])
+    gamma = curve["gamma_max"] - curve["gamma_max"][0]
+    q = curve["q"]
+    p = curve["p"]
+    sel = np.abs(eyy) <= fit_strain
+    if sel.sum() < 2:
+        sel = np.arange(len(eyy)) < 2
+    liquefied = p <= liquefied_ratio * p[0]
+    ratio = np.where(liquefied, np.nan, curve["stress_ratio"])
+    k = int(np.nanargmax(ratio))
+    kq = int(np.argmax(q))
+    kp = int(np.argmin(p))
+    r = float(ratio[k])
+    return {
+        "shear_modulus": 0.5 * _slope(gamma[sel], q[sel] - q[0]),
+        "initial_p": float(p[0]),
+        "peak_q": float(q[kq]),
+        "peak_q_axial_strain": float(eyy[kq]),
+        "peak_stress_ratio": r,
+        "peak_axial_strain": float(eyy[k]),
+        "peak_friction_deg": math.degrees(math.asin((r - 1.0) / (r + 1.0))),
+        "min_p": float(p[kp]),
+        "min_p_axial_strain": float(eyy[kp]),
+        "liquefied_axial_strain": float(eyy[np.argmax(liquefied)]) if liquefied.any() else None,
+        "final_p": float(p[-1]),
+        "final_q": float(q[-1]),
+        "max_ev": float(np.max(np.abs(curve["ev"]))),
+    }

@@ -1,7 +1,8 @@
 """Reference element tests of a cell with YADE's dynamic DEM (Cundall–Strack), to compare with GEM.
 
-:func:`biaxial` runs a drained biaxial test of a periodic cell: ``ε_yy`` driven compressive at a
-constant (engineering) rate, ``σ_xx`` held at the lateral stress and ``σ_xy = 0`` by a servo on
+:func:`biaxial` runs a drained biaxial test of a periodic cell, :func:`undrained` an undrained
+(constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo). The drained
+test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral stress and ``σ_xy = 0`` by a servo on
 the symmetric velocity gradient of the cell (no cell rotation), ``ε_zz = 0``. The contact law is
 the cell's (linear springs of constant kn, kt; Coulomb friction; see :mod:`yade_fe2.yadeio`),
 with Cundall's local ("state") damping of the grain motion.
@@ -42,7 +43,7 @@ import numpy as np
 from . import curves, structure
 from .errors import InputError
 
-__all__ = ["biaxial", "record_strains", "affine_stiffness", "rate_from_inertial_number"]
+__all__ = ["biaxial", "undrained", "record_strains", "affine_stiffness", "rate_from_inertial_number"]
 
 
 #: Default servo time constant, in servo intervals.
@@ -169,15 +170,57 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
         ``|σxx + σ3|/σ3`` over the rows), ``max_shear_error`` (max ``|σxy|/σ3``), ``n_grains``)
         and ``path`` (the CSV or None).
     """
-    from . import packing, yadeio
-
     if lateral_stress is None:
         lateral_stress = -float(structure.love_stress(cell)[0]) if len(cell.contacts) else float("nan")
         if not lateral_stress > 0:
             raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
-    _validate(cell, axial_strain, lateral_stress, strain_rate, inertial_number, damping, n_records,
-              servo_interval, density)
-    s3 = float(lateral_stress)
+    return _element_test(cell, axial_strain, lateral_stress, strain_rate, False, inertial_number=inertial_number,
+                         damping=damping, n_records=n_records, out=out, density=density, dt=dt,
+                         servo_interval=servo_interval, servo_tau=servo_tau, consolidation_tol=consolidation_tol,
+                         max_unbalanced=max_unbalanced, fit_strain=fit_strain, progress=progress)
+
+
+def undrained(cell, axial_strain=0.1, pressure=None, strain_rate=None, *, inertial_number=1e-4,
+              damping=0.2, n_records=100, out=None, density=2650.0, dt=None, consolidation_tol=2e-3,
+              max_unbalanced=1e-2, fit_strain=2.5e-4, progress=None):
+    """Undrained (constant-volume) biaxial test of ``cell`` with YADE's dynamic DEM: after an
+    isotropic consolidation to ``pressure`` (default: the cell's mean stress), ``ε_yy`` driven
+    compressive at a constant engineering rate with the cell's velocity gradient
+    ``diag(-L_yy, L_yy)``: its trace is zero, so the cell's area stays the same, and
+    ``γ_xy = 0`` (the GEM test :func:`yade_fe2.elementtests.undrained`).
+
+    Parameters as :func:`biaxial` (``pressure`` in place of ``lateral_stress``; no servo).
+
+    Returns
+    -------
+    dict
+        ``curve``, ``summary`` (the figures of :func:`yade_fe2.curves.undrained_summary` plus
+        ``wall_time``, ``record_time``, ``dem_steps``, ``dt``, ``strain_rate``,
+        ``inertial_number``, ``pressure``, ``max_shear_stress`` (max ``|σxy|/p0``),
+        ``n_grains``) and ``path``.
+    """
+    if pressure is None:
+        pressure = -0.5 * float(np.sum(structure.love_stress(cell)[:2])) if len(cell.contacts) else float("nan")
+        if not pressure > 0:
+            raise InputError("the cell is not in compression: give pressure explicitly")
+    if not (math.isfinite(pressure) and pressure > 0):
+        raise InputError(f"pressure must be a positive number [Pa] (compression positive), got {pressure!r}")
+    return _element_test(cell, axial_strain, pressure, strain_rate, True, inertial_number=inertial_number,
+                         damping=damping, n_records=n_records, out=out, density=density, dt=dt,
+                         servo_interval=10, servo_tau=None, consolidation_tol=consolidation_tol,
+                         max_unbalanced=max_unbalanced, fit_strain=fit_strain, progress=progress)
+
+
+def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inertial_number, damping, n_records,
+                  out, density, dt, servo_interval, servo_tau, consolidation_tol, max_unbalanced, fit_strain,
+                  progress):
+    """The DEM loop of :func:`biaxial` (σ_xx and σ_xy held by the servo at ``-s3`` and 0) and of
+    :func:`undrained` (``constant_volume``: ``L_xx = -L_yy``, ``L_xy = 0``, no servo), after an
+    isotropic consolidation to ``s3``."""
+    from . import packing, yadeio
+
+    _validate(cell, axial_strain, s3, strain_rate, inertial_number, damping, n_records, servo_interval, density)
+    s3 = float(s3)
     if strain_rate is None:
         strain_rate = rate_from_inertial_number(cell, inertial_number, s3, density)
     else:
@@ -258,7 +301,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
             e_prev = e
             ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
             lyy = -ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
-            exx, exy = float(rates[0]), float(rates[1])
+            exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
             O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, lyy, 0, 0, 0, 0)
             yadeio.run_steps(n)
             steps += n
@@ -266,8 +309,7 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
         if writer:
             writer.close()
     curve = {name: np.array([r[name] for r in rows], float) for name in curves.NAMES}
-    summary = curves.biaxial_summary(curve, fit_strain=fit_strain)
-    summary.update({
+    summary = {
         "wall_time": time.perf_counter() - t0,
         "record_time": record_time,
         "dem_steps": int(steps),
@@ -275,11 +317,14 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
         "dt": float(dt),
         "strain_rate": float(strain_rate),
         "inertial_number": float(inertial_number),
-        "lateral_stress": s3,
-        "max_lateral_error": float(np.max(np.abs(curve["sxx"] + s3)) / s3),
-        "max_shear_error": float(np.max(np.abs(curve["sxy"])) / s3),
-        "servo_tau": float(servo_tau),
         "n_grains": int(cell.n_grains),
         "axial_strain": float(axial_strain),
-    })
+    }
+    if constant_volume:
+        summary.update(curves.undrained_summary(curve, fit_strain=fit_strain), pressure=s3,
+                       max_shear_stress=float(np.max(np.abs(curve["sxy"])) / s3))
+    else:
+        summary.update(curves.biaxial_summary(curve, fit_strain=fit_strain), lateral_stress=s3,
+                       max_lateral_error=float(np.max(np.abs(curve["sxx"] + s3)) / s3),
+                       max_shear_error=float(np.max(np.abs(curve["sxy"])) / s3), servo_tau=float(servo_tau))
     return {"curve": curve, "summary": summary, "path": out}

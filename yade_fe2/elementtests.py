@@ -5,6 +5,9 @@
 - :func:`consolidate`: isotropic consolidation (every stress component driven) to a pressure.
 - :func:`shear`: simple shear, ``γ_xy`` driven with ``ε_xx = 0`` and either ``ε_yy = 0``
   (constant volume) or ``σ_yy`` held at ``-normal_stress``.
+- :func:`undrained`: undrained (constant-volume) biaxial compression, ``ε_yy`` driven
+  compressive with the cell's area held and ``γ_xy = 0``, from the isotropic state p0: the
+  effective stress path of an undrained test (dry grains; incompressible grains and water).
 
 Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
 :func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
@@ -60,7 +63,8 @@ from .errors import ConvergenceError, InputError
 from .gem import GemCell, SolverOptions
 from .localization import ellipticity
 
-__all__ = ["biaxial", "consolidate", "shear", "strain_schedule", "drained_tangent", "CHECKPOINT_VERSION"]
+__all__ = ["biaxial", "undrained", "consolidate", "shear", "strain_schedule", "drained_tangent",
+           "CHECKPOINT_VERSION"]
 
 #: Version of the checkpoint layout; a checkpoint of another version is refused.
 CHECKPOINT_VERSION = 1
@@ -564,6 +568,123 @@ def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None
     """
     return _Biaxial(cell, axial_strain, steps, lateral_stress, options, out, progress, resume,
                     initial_steps, fit_strain).run()
+
+
+# -- undrained (constant-volume) biaxial ------------------------------------------------------------
+class _Undrained(_Test):
+    name = "undrained"
+
+    def __init__(self, cell, axial_strain, steps, pressure, options, out, progress, resume, initial_steps,
+                 fit_strain):
+        _check_cell(cell)
+        if isinstance(axial_strain, bool) or not isinstance(axial_strain, (int, float, np.floating)) or not (
+                math.isfinite(axial_strain) and 0 < axial_strain <= 0.5):
+            raise InputError(f"axial_strain must be in (0, 0.5] (compressive, e.g. 0.1), got {axial_strain!r}")
+        _check_steps(steps)
+        _check_positive("pressure", pressure)
+        if pressure is None:
+            pressure = -0.5 * float(np.sum(structure.love_stress(cell)[:2]))
+            if not pressure > 0:
+                raise InputError("the cell is not in compression: give pressure explicitly")
+        self.p0 = float(pressure)
+        self.steps = int(steps)
+        self.fit_strain = float(fit_strain)
+        self.schedule = strain_schedule(float(axial_strain), self.steps, initial_steps, fit_strain)
+        super().__init__(cell, options, out, progress, resume,
+                         {"axial_strain": float(axial_strain), "steps": self.steps, "pressure": self.p0,
+                          "initial_steps": int(initial_steps), "fit_strain": self.fit_strain})
+
+    def prepare(self, gem):
+        return _consolidation(gem, [-self.p0, -self.p0, 0.0], None, "undrained test")
+
+    def initial_figures(self, gem):
+        C = gem.copy().trial(np.zeros(3)).tangent
+        ds = C @ np.array([1.0, -1.0, 0.0])  # unit pure shear, εxx - εyy = 2
+        return {"shear_modulus_tangent": float((ds[0] - ds[1]) / 4.0), "initial_tangent": C.tolist()}
+
+    def control(self, k, st):
+        deyy = -(self.schedule[k] - self.schedule[k - 1])
+        # the cell's area scales by (1 + dexx)(1 + deyy) in a step: held exactly
+        return np.array([-deyy / (1.0 + deyy), deyy, 0.0]), (False, False, False), None
+
+    def describe(self, k):
+        return (f"axial strain {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} % at constant "
+                f"volume, p0 = {self.p0:.6g} Pa")
+
+    def summarize(self, curve, st):
+        s = curves.undrained_summary(curve, fit_strain=self.fit_strain)
+        s.update({"pressure": self.p0, "axial_strain": float(self.schedule[-1]),
+                  "axial_strain_reached": float(-curve["eyy"][-1]),
+                  "max_shear_stress": float(np.max(np.abs(curve["sxy"])) / self.p0)})
+        i = _first_loss(st)
+        s["ellipticity_lost_axial_strain"] = None if i is None else float(-curve["eyy"][i + 1])
+        return s
+
+    def plot(self, curve, path):
+        plot_undrained(curve, path, f"GEM undrained biaxial, {self.cell.n_grains} grains, "
+                                    f"p0 = {self.p0 / 1e6:.4g} MPa")
+
+
+def plot_undrained(curve, path, title):
+    """PNG of an undrained biaxial curve (GEM's or DEM's): q against the axial strain, and the
+    effective stress path q against p (MPa), with the curve's peak stress ratio
+    (:func:`yade_fe2.curves.undrained_summary`) as a line through the origin."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2))
+    ax1.plot(-100.0 * curve["eyy"], curve["q"] / 1e6, ".-", lw=1.2, ms=3)
+    ax1.set_xlabel("axial strain -εyy [%]")
+    ax1.set_ylabel("deviator q = σ1 - σ3 [MPa]")
+    ax1.grid(alpha=0.3)
+    ax2.plot(curve["p"] / 1e6, curve["q"] / 1e6, ".-", lw=1.2, ms=3, color="C1")
+    r = curves.undrained_summary(curve)["peak_stress_ratio"]
+    m = 2.0 * (r - 1.0) / (r + 1.0)  # q / p at σ1/σ3 = r (2D: p = (σ1 + σ3)/2)
+    pmax = float(np.max(curve["p"])) / 1e6
+    ax2.plot([0.0, pmax], [0.0, m * pmax], "k--", lw=0.8, label=f"peak σ1/σ3 = {r:.3f}")
+    ax2.set_xlabel("mean effective stress p [MPa]")
+    ax2.set_ylabel("deviator q [MPa]")
+    ax2.set_xlim(left=0.0)
+    ax2.set_ylim(bottom=0.0)
+    ax2.legend()
+    ax2.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def undrained(cell, axial_strain=0.1, steps=100, pressure=None, options=None, out=None, progress=None,
+              resume=False, *, initial_steps=5, fit_strain=2.5e-4):
+    """Undrained (constant-volume) biaxial test of ``cell`` by GEM.
+
+    The cell is first consolidated isotropically to ``σ = (-p0, -p0, 0)`` (not part of the
+    curve); then ``ε_yy`` is driven compressive in ``steps`` steps (see :func:`strain_schedule`)
+    with ``ε_xx`` such that the cell's area stays the same, exactly (each step's
+    ``(1 + Δε_xx)(1 + Δε_yy) = 1``), and ``γ_xy = 0``. Every step is strain-driven: the mean
+    stress p follows from the grains, contractive packings losing it (towards liquefaction) and
+    dilative ones gaining it. For dry grains this is the effective stress path of the undrained
+    test of the saturated soil with incompressible grains and water.
+
+    Parameters
+    ----------
+    cell, axial_strain, steps, options, out, progress, resume, initial_steps, fit_strain :
+        As :func:`biaxial` (the files are ``gem_undrained.*``).
+    pressure : float, optional
+        p0 [Pa], compression positive; default the cell's mean stress.
+
+    Returns
+    -------
+    dict
+        As :func:`biaxial`; the summary has the figures of :func:`yade_fe2.curves.undrained_summary`
+        (``shear_modulus``, ``peak_q``, ``min_p``, ``peak_stress_ratio``, ...) plus
+        ``shear_modulus_tangent`` (from the exact initial tangent) and ``max_shear_stress``
+        (max ``|σxy|/p0``).
+    """
+    return _Undrained(cell, axial_strain, steps, pressure, options, out, progress, resume, initial_steps,
+                      fit_strain).run()
 
 
 # -- consolidation ----------------------------------------------------------------------------------

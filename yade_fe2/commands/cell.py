@@ -5,6 +5,7 @@ Examples::
     yade-fe2 cell biaxial --cell cell.npz --axial-strain 0.10 --steps 100 --out gem --json
     yade-fe2 cell consolidate --cell cell.npz --pressure 3e5 --save-cell cell300.npz
     yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
+    yade-fe2 cell undrained --cell cell.npz --axial-strain 0.05 --steps 50 --pressure 2e5
     yade-fe2 cell micro out/cells/point_00007_step_0009.npz out/cells/point_00007_step_0010.npz --out micro.png
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
@@ -36,7 +37,7 @@ def _common(p, steps_default):
 
 
 def add_parser(sub):
-    p = sub.add_parser("cell", help="element tests of a cell by GEM (biaxial, consolidate, shear)",
+    p = sub.add_parser("cell", help="element tests of a cell by GEM (biaxial, undrained, consolidate, shear)",
                        description="Element tests of a periodic cell solved to static equilibrium by GEM.")
     csub = p.add_subparsers(dest="cell_command", required=True, metavar="TEST")
     b = csub.add_parser("biaxial", help="drained biaxial test: σxx held, εyy driven compressive, σxy = 0",
@@ -47,6 +48,15 @@ def add_parser(sub):
     b.add_argument("--lateral-stress", type=float, default=None, metavar="PA",
                    help="confining stress σ3 [Pa], compression positive (default: the cell's -σxx)")
     b.set_defaults(run=run_biaxial)
+    u = csub.add_parser("undrained", help="undrained (constant-volume) biaxial test: εyy driven compressive, area held",
+                        description="Undrained (constant-volume) biaxial test by GEM: isotropic consolidation to p0, "
+                        "then εyy driven compressive with the cell's area held and γxy = 0 (the effective stress "
+                        "path of an undrained test; a loose cell can liquefy).")
+    _common(u, 100)
+    u.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
+    u.add_argument("--pressure", type=float, default=None, metavar="PA",
+                   help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
+    u.set_defaults(run=run_undrained)
     c = csub.add_parser("consolidate", help="isotropic consolidation to a pressure (stress-controlled)",
                         description="Isotropic consolidation of a cell by GEM to σ = (-p, -p, 0).")
     _common(c, None)
@@ -140,6 +150,24 @@ def run_biaxial(args):
         else:
             print(f"  the tangent first admits a shear band at {100 * s['ellipticity_lost_axial_strain']:.2f} % "
                   f"(step {s['ellipticity_lost_step']}), band at {s['band_angle_at_loss']:.1f}° to the σ3 direction")
+    return _report(s, res["files"])
+
+
+def run_undrained(args):
+    from .. import elementtests
+    from .dem import undrained_line
+
+    if not (math.isfinite(args.axial_strain) and args.axial_strain > 0):
+        raise InputError(f"--axial-strain must be > 0 (compressive), got {args.axial_strain!r}")
+    cell, options = _setup(args)
+    res = elementtests.undrained(cell, args.axial_strain, args.steps, args.pressure, options, args.out,
+                                 _progress(args, "gem undrained"), args.resume)
+    s = res["summary"]
+    if not args.json:
+        print(f"GEM undrained biaxial of {s['n_grains']} grains to {args.axial_strain:g} axial strain in {s['steps']} "
+              "steps: " + _solver_work(s))
+        print(f"  {undrained_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
+              f"-> {res['files']['csv']}")
     return _report(s, res["files"])
 
 

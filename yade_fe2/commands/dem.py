@@ -1,9 +1,11 @@
-"""``yade-fe2 dem biaxial``: drained biaxial test of a cell with YADE's dynamic DEM (reference curve).
+"""``yade-fe2 dem biaxial`` and ``yade-fe2 dem undrained``: drained and undrained (constant-volume)
+biaxial tests of a cell with YADE's dynamic DEM (the reference curves of GEM's ``yade-fe2 cell``).
 
 Example: ``yade-fe2 dem biaxial --cell cell.npz --axial-strain 0.10 --records 100 --out dem --json``
 writes ``dem/dem_biaxial.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`),
 ``dem/dem_biaxial.png`` (stress ratio and volumetric strain against axial strain) and
-``dem/dem_biaxial.json`` (the summary also printed with ``--json``).
+``dem/dem_biaxial.json`` (the summary also printed with ``--json``); ``dem undrained`` writes
+``dem_undrained.*`` (the PNG: q against axial strain, and the stress path q against p).
 """
 import json
 import os
@@ -21,19 +23,34 @@ def add_parser(sub):
         description="Drained biaxial test of a cell with YADE's dynamic DEM: σxx held at the lateral "
         "stress and σxy at 0 by a servo on the cell, εyy driven compressive at a quasi-static rate.",
     )
-    b.add_argument("--cell", required=True, help="cell file (.npz, from yade-fe2 pack)")
-    b.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
-    b.add_argument("--records", type=int, default=100, help="rows of the curve, dense at small strain (default 100)")
+    _common(b)
     b.add_argument("--lateral-stress", type=float, default=None, metavar="PA",
                    help="confining stress σ3 [Pa], compression positive (default: the cell's -σxx)")
-    b.add_argument("--strain-rate", type=float, default=None, metavar="R",
-                   help="axial strain rate [1/s] (default: from --inertial-number)")
-    b.add_argument("--inertial-number", type=float, default=1e-4,
-                   help="inertial number I = rate·d·sqrt(ρ/σ3) of the default rate (default 1e-4)")
     b.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
-    b.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
-    add_json_flag(b)
     b.set_defaults(run=run_biaxial)
+    u = dsub.add_parser(
+        "undrained", help="undrained (constant-volume) biaxial test: εyy driven compressive, area held",
+        description="Undrained (constant-volume) biaxial test of a cell with YADE's dynamic DEM: isotropic "
+        "consolidation to p0, then εyy driven compressive at a quasi-static rate with the cell's velocity "
+        "gradient diag(-Lyy, Lyy) (area held, γxy = 0).",
+    )
+    _common(u)
+    u.add_argument("--pressure", type=float, default=None, metavar="PA",
+                   help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
+    u.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
+    u.set_defaults(run=run_undrained)
+
+
+def _common(p):
+    p.add_argument("--cell", required=True, help="cell file (.npz, from yade-fe2 pack)")
+    p.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
+    p.add_argument("--records", type=int, default=100, help="rows of the curve, dense at small strain (default 100)")
+    p.add_argument("--strain-rate", type=float, default=None, metavar="R",
+                   help="axial strain rate [1/s] (default: from --inertial-number)")
+    p.add_argument("--inertial-number", type=float, default=1e-4,
+                   help="inertial number I = rate·d·sqrt(ρ/p) of the default rate (default 1e-4)")
+    p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
+    add_json_flag(p)
 
 
 def plot_biaxial(curve, path, title=""):
@@ -59,8 +76,7 @@ def plot_biaxial(curve, path, title=""):
     plt.close(fig)
 
 
-def run_biaxial(args):
-    from .. import dem
+def _prepare(args, test):
     from ..cell import Cell
 
     cell = Cell.load(args.cell)
@@ -69,19 +85,54 @@ def run_biaxial(args):
             os.makedirs(args.out)
         except OSError as exc:
             raise InputError(f"cannot create the output folder {args.out!r}: {exc}") from exc
-    csv = os.path.join(args.out, "dem_biaxial.csv")
+    base = os.path.join(args.out, f"dem_{test}")
+    return cell, base + ".csv", base + ".png", base + ".json"
+
+
+def _finish(args, s, csv, png, path):
+    summary = dict(s, cell=os.path.abspath(args.cell), csv=os.path.abspath(csv), png=os.path.abspath(png))
+    with open(path, "w") as f:
+        json.dump(summary, f, indent=1)
+    return summary
+
+
+def run_biaxial(args):
+    from .. import dem
+
+    cell, csv, png, path = _prepare(args, "biaxial")
     res = dem.biaxial(cell, axial_strain=args.axial_strain, lateral_stress=args.lateral_stress,
                       strain_rate=args.strain_rate, inertial_number=args.inertial_number,
                       damping=args.damping, n_records=args.records, out=csv)
     s = res["summary"]
-    png = os.path.join(args.out, "dem_biaxial.png")
     plot_biaxial(res["curve"], png, title=f"DEM biaxial, {cell.n_grains} grains, σ3 = {s['lateral_stress'] / 1e6:.3g} MPa")
-    summary = dict(s, cell=os.path.abspath(args.cell), csv=os.path.abspath(csv), png=os.path.abspath(png))
-    with open(os.path.join(args.out, "dem_biaxial.json"), "w") as f:
-        json.dump(summary, f, indent=1)
     if not args.json:
         print(f"DEM biaxial of {cell.n_grains} grains to {args.axial_strain:g} axial strain: "
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print(f"  E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.3f}, peak σ1/σ3 = {s['peak_stress_ratio']:.3f} "
               f"(φ = {s['peak_friction_deg']:.1f}°) at {100 * s['peak_axial_strain']:.2f} %  -> {csv}, {png}")
-    return summary
+    return _finish(args, s, csv, png, path)
+
+
+def run_undrained(args):
+    from .. import dem
+    from ..elementtests import plot_undrained
+
+    cell, csv, png, path = _prepare(args, "undrained")
+    res = dem.undrained(cell, axial_strain=args.axial_strain, pressure=args.pressure, strain_rate=args.strain_rate,
+                        inertial_number=args.inertial_number, damping=args.damping, n_records=args.records, out=csv)
+    s = res["summary"]
+    plot_undrained(res["curve"], png, f"DEM undrained biaxial, {cell.n_grains} grains, p0 = {s['pressure'] / 1e6:.3g} MPa")
+    if not args.json:
+        print(f"DEM undrained biaxial of {cell.n_grains} grains to {args.axial_strain:g} axial strain: "
+              f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
+        print("  " + undrained_line(s) + f"  -> {csv}, {png}")
+    return _finish(args, s, csv, png, path)
+
+
+def undrained_line(s):
+    """One line of an undrained summary's figures (GEM's or DEM's)."""
+    liq = s["liquefied_axial_strain"]
+    return (f"G = {s['shear_modulus'] / 1e6:.4g} MPa, peak q = {s['peak_q'] / 1e3:.4g} kPa at "
+            f"{100 * s['peak_q_axial_strain']:.2f} %, p from {s['initial_p'] / 1e3:.4g} to {s['final_p'] / 1e3:.4g} kPa "
+            f"(least {s['min_p'] / 1e3:.4g} kPa at {100 * s['min_p_axial_strain']:.2f} %)"
+            + (f", liquefied (p <= 5 % of p0) at {100 * liq:.2f} %" if liq is not None else ""))
