@@ -172,3 +172,20 @@ def test_footing_study_places_fe2_against_prandtl(tmp_path):
     assert ref["Nq"] == pytest.approx(prandtl_nq(ref["phi_deg"]), rel=1e-12)
     assert run["max_pressure_ratio"] < ref["Nq"]            # 5 % of B is far from the limit load
     assert os.path.exists(os.path.join(res["results"], "curves.png"))
+
+
+def test_undrained_study_gem_against_dem_dense_and_loose(tmp_path):
+    """Quick undrained study (50-grain cells, seed 1, 2 % in 20 steps, DEM at I = 1e-4): on the
+    dense cell GEM and DEM agree on q to a few percent and the cell dilates; the loose cell
+    contracts, losing mean stress in both."""
+    import undrained_study
+
+    res = undrained_study.main(["--quick", "--results", str(tmp_path)])
+    assert res["dense_mean_dq"] < 0.03
+    dense, loose = res["runs"]["dense_s1_n50"], res["runs"]["loose_s1_n50"]
+    for label in ("GEM", "DEM I = 0.0001"):
+        assert dense[label]["summary"]["final_p"] > 1.2 * dense[label]["summary"]["initial_p"]
+        assert loose[label]["summary"]["min_p"] < 0.7 * loose[label]["summary"]["initial_p"]
+        assert loose[label]["summary"]["peak_q"] < 0.5 * dense[label]["summary"]["peak_q"]
+    for name in ("table.md", "paths_dense.png", "paths_loose.png"):
+        assert os.path.exists(os.path.join(res["results"], name))
