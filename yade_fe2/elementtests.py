@@ -459,31 +459,45 @@ def _plot_two(x, y1, y2, xlabel, y1label, y2label, path, title):
 
 
 # -- biaxial ----------------------------------------------------------------------------------------
-class _Biaxial(_Test):
-    name = "biaxial"
+class _Compression(_Test):
+    """The tests that drive ``ε_yy`` compressive along :func:`strain_schedule` from the isotropic
+    state ``p`` (the consolidation before them): :class:`_Biaxial` and :class:`_Undrained`.
+    ``pressure_key`` names ``p`` among the parameters."""
 
-    def __init__(self, cell, axial_strain, steps, lateral_stress, options, out, progress, resume,
-                 initial_steps, fit_strain):
+    pressure_key = ""
+
+    def __init__(self, cell, axial_strain, steps, pressure, options, out, progress, resume, initial_steps,
+                 fit_strain):
         _check_cell(cell)
         if isinstance(axial_strain, bool) or not isinstance(axial_strain, (int, float, np.floating)) or not (
                 math.isfinite(axial_strain) and 0 < axial_strain <= 0.5):
             raise InputError(f"axial_strain must be in (0, 0.5] (compressive, e.g. 0.1), got {axial_strain!r}")
         _check_steps(steps)
-        _check_positive("lateral_stress", lateral_stress)
-        if lateral_stress is None:
-            lateral_stress = -float(structure.love_stress(cell)[0])
-            if not lateral_stress > 0:
-                raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
-        self.s3 = float(lateral_stress)
+        _check_positive(self.pressure_key, pressure)
+        self.p = float(self.default_pressure(cell) if pressure is None else pressure)
         self.steps = int(steps)
         self.fit_strain = float(fit_strain)
         self.schedule = strain_schedule(float(axial_strain), self.steps, initial_steps, fit_strain)
         super().__init__(cell, options, out, progress, resume,
-                         {"axial_strain": float(axial_strain), "steps": self.steps, "lateral_stress": self.s3,
+                         {"axial_strain": float(axial_strain), "steps": self.steps, self.pressure_key: self.p,
                           "initial_steps": int(initial_steps), "fit_strain": self.fit_strain})
 
+    def default_pressure(self, cell):
+        raise NotImplementedError
+
     def prepare(self, gem):
-        return _consolidation(gem, [-self.s3, -self.s3, 0.0], None, "biaxial test")
+        return _consolidation(gem, [-self.p, -self.p, 0.0], None, f"{self.name} test")
+
+
+class _Biaxial(_Compression):
+    name = "biaxial"
+    pressure_key = "lateral_stress"
+
+    def default_pressure(self, cell):
+        s3 = -float(structure.love_stress(cell)[0])
+        if not s3 > 0:
+            raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
+        return s3
 
     def initial_figures(self, gem):
         C = gem.copy().trial(np.zeros(3)).tangent
@@ -497,20 +511,20 @@ class _Biaxial(_Test):
         deyy = -(self.schedule[k] - self.schedule[k - 1])
         prev = st["prev_de"]
         dexx = 0.0 if prev is None or prev[1] == 0 else prev[0] * deyy / prev[1]
-        return np.array([dexx, deyy, 0.0]), (True, False, True), np.array([-self.s3, 0.0, 0.0])
+        return np.array([dexx, deyy, 0.0]), (True, False, True), np.array([-self.p, 0.0, 0.0])
 
     def describe(self, k):
         return (f"axial strain {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} %, "
-                f"σ3 = {self.s3:.6g} Pa")
+                f"σ3 = {self.p:.6g} Pa")
 
     def summarize(self, curve, st):
         s = curves.biaxial_summary(curve, fit_strain=self.fit_strain)
         s.update({
-            "lateral_stress": self.s3,
+            "lateral_stress": self.p,
             "axial_strain": float(self.schedule[-1]),
             "axial_strain_reached": float(-curve["eyy"][-1]),
-            "max_lateral_error": float(np.max(np.abs(curve["sxx"] + self.s3)) / self.s3),
-            "max_shear_error": float(np.max(np.abs(curve["sxy"])) / self.s3),
+            "max_lateral_error": float(np.max(np.abs(curve["sxx"] + self.p)) / self.p),
+            "max_shear_error": float(np.max(np.abs(curve["sxy"])) / self.p),
         })
         i = _first_loss(st)
         s["ellipticity_lost_axial_strain"] = None if i is None else float(-curve["eyy"][i + 1])
@@ -519,7 +533,7 @@ class _Biaxial(_Test):
     def plot(self, curve, path):
         _plot_two(-100.0 * curve["eyy"], curve["stress_ratio"], 100.0 * curve["ev"], "axial strain -εyy [%]",
                   "stress ratio σ1/σ3", "volumetric strain εv = 1 - A/A0 [%]", path,
-                  f"GEM drained biaxial, {self.cell.n_grains} grains, σ3 = {self.s3 / 1e6:.4g} MPa")
+                  f"GEM drained biaxial, {self.cell.n_grains} grains, σ3 = {self.p / 1e6:.4g} MPa")
 
 
 def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None, out=None, progress=None,
@@ -571,31 +585,15 @@ def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None
 
 
 # -- undrained (constant-volume) biaxial ------------------------------------------------------------
-class _Undrained(_Test):
+class _Undrained(_Compression):
     name = "undrained"
+    pressure_key = "pressure"
 
-    def __init__(self, cell, axial_strain, steps, pressure, options, out, progress, resume, initial_steps,
-                 fit_strain):
-        _check_cell(cell)
-        if isinstance(axial_strain, bool) or not isinstance(axial_strain, (int, float, np.floating)) or not (
-                math.isfinite(axial_strain) and 0 < axial_strain <= 0.5):
-            raise InputError(f"axial_strain must be in (0, 0.5] (compressive, e.g. 0.1), got {axial_strain!r}")
-        _check_steps(steps)
-        _check_positive("pressure", pressure)
-        if pressure is None:
-            pressure = -0.5 * float(np.sum(structure.love_stress(cell)[:2]))
-            if not pressure > 0:
-                raise InputError("the cell is not in compression: give pressure explicitly")
-        self.p0 = float(pressure)
-        self.steps = int(steps)
-        self.fit_strain = float(fit_strain)
-        self.schedule = strain_schedule(float(axial_strain), self.steps, initial_steps, fit_strain)
-        super().__init__(cell, options, out, progress, resume,
-                         {"axial_strain": float(axial_strain), "steps": self.steps, "pressure": self.p0,
-                          "initial_steps": int(initial_steps), "fit_strain": self.fit_strain})
-
-    def prepare(self, gem):
-        return _consolidation(gem, [-self.p0, -self.p0, 0.0], None, "undrained test")
+    def default_pressure(self, cell):
+        p = -0.5 * float(np.sum(structure.love_stress(cell)[:2]))
+        if not p > 0:
+            raise InputError("the cell is not in compression: give pressure explicitly")
+        return p
 
     def initial_figures(self, gem):
         C = gem.copy().trial(np.zeros(3)).tangent
@@ -609,20 +607,20 @@ class _Undrained(_Test):
 
     def describe(self, k):
         return (f"axial strain {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} % at constant "
-                f"volume, p0 = {self.p0:.6g} Pa")
+                f"volume, p0 = {self.p:.6g} Pa")
 
     def summarize(self, curve, st):
         s = curves.undrained_summary(curve, fit_strain=self.fit_strain)
-        s.update({"pressure": self.p0, "axial_strain": float(self.schedule[-1]),
+        s.update({"pressure": self.p, "axial_strain": float(self.schedule[-1]),
                   "axial_strain_reached": float(-curve["eyy"][-1]),
-                  "max_shear_stress": float(np.max(np.abs(curve["sxy"])) / self.p0)})
+                  "max_shear_stress": float(np.max(np.abs(curve["sxy"])) / self.p)})
         i = _first_loss(st)
         s["ellipticity_lost_axial_strain"] = None if i is None else float(-curve["eyy"][i + 1])
         return s
 
     def plot(self, curve, path):
         plot_undrained(curve, path, f"GEM undrained biaxial, {self.cell.n_grains} grains, "
-                                    f"p0 = {self.p0 / 1e6:.4g} MPa")
+                                    f"p0 = {self.p / 1e6:.4g} MPa")
 
 
 def plot_undrained(curve, path, title):
