@@ -1,0 +1,80 @@
+# encoding: utf-8
+"""Element tests of one packed cell per table line, by GEM and (optionally) YADE DEM, for
+``yade-batch`` over the test, the pressure and the packing.
+
+    yade-batch --job-threads=1 scripts/cell_tests.table scripts/cell_tests.py   # drained and undrained, 3 pressures
+    yade -n -x scripts/cell_tests.py                                            # one run, defaults
+
+Every job packs its cell with YADE (``grains``, ``seed``, ``packingFriction``: 0 for the densest
+packing, 30 for a loose one) at ``pressure``, runs the GEM test (``biaxial``: drained, σxx held
+at -pressure; ``undrained``: the area held) to ``axialStrain`` in ``steps`` steps, and with
+``dem=True`` the same test by YADE's dynamic DEM at ``inertialNumber``. It writes to
+``<outDir>/<description>/``: the cell (``cell.npz``, ``cell.yade.gz``), ``gem_<test>.csv``,
+``.png``, ``.json`` and the checkpoint (a rerun resumes an unfinished test), ``dem_<test>.csv``
+and ``.png`` with ``dem``, and a summary ``summary.<d.id>.json``. From a shell: ``yade-fe2 pack``,
+then ``yade-fe2 cell biaxial|undrained`` and ``yade-fe2 dem biaxial|undrained``.
+"""
+import json
+import os
+
+from yade import utils
+
+utils.readParamsFromTable(
+    test="biaxial",        # biaxial (drained) or undrained (constant volume)
+    pressure=2e5,          # σ3 of the drained test, p0 of the undrained one, and the packing's [Pa]
+    axialStrain=0.05,      # final axial strain -εyy
+    steps=50,              # GEM steps
+    grains=200,            # grains in the cell
+    seed=1,                # random seed of the packing
+    packingFriction=0.0,   # contact friction during compaction [deg] (0: dense; 30: loose)
+    friction=25.0,         # contact friction angle of the tests [deg]
+    dem=False,             # also run the test by YADE's dynamic DEM
+    inertialNumber=1e-4,   # the DEM test's rate, as an inertial number
+    outDir="out/cell_tests",
+    noTableOk=True,
+)
+from yade.params import table  # noqa: E402  (filled by readParamsFromTable)
+
+from yade_fe2 import dem, elementtests, structure  # noqa: E402
+from yade_fe2.cell import Material  # noqa: E402
+from yade_fe2.packing import pack_cell  # noqa: E402
+from yade_fe2.yadeio import export_scene  # noqa: E402
+
+if table.test not in ("biaxial", "undrained"):
+    raise ValueError(f"test must be 'biaxial' or 'undrained', got {table.test!r}")
+# the packing and the DEM test reset YADE's Omega, its tags with it: read them first
+tags = {k: O.tags[k] for k in ("description", "d.id", "params")}  # noqa: F821 (YADE's Omega)
+out = os.path.join(table.outDir, tags["description"] or "default")
+os.makedirs(out, exist_ok=True)
+path = os.path.join(out, "cell.npz")
+if os.path.exists(path):
+    from yade_fe2.cell import Cell
+
+    cell = Cell.load(path)
+else:
+    cell = pack_cell(int(table.grains), seed=int(table.seed), p0=float(table.pressure),
+                     material=Material(friction_deg=float(table.friction)),
+                     packing_friction_deg=float(table.packingFriction))
+    cell.save(path)
+    export_scene(cell, os.path.join(out, "cell.yade.gz"))
+gem_test = elementtests.biaxial if table.test == "biaxial" else elementtests.undrained
+res = gem_test(cell, float(table.axialStrain), int(table.steps), float(table.pressure), out=out, resume=True)
+summary = {"cell": {"void_ratio": structure.void_ratio(cell), "coordination": structure.coordination(cell)},
+           "gem": {k: v for k, v in res["summary"].items() if k != "initial_tangent"}}
+if table.dem:
+    csv = os.path.join(out, f"dem_{table.test}.csv")
+    dem_test = dem.biaxial if table.test == "biaxial" else dem.undrained
+    d = dem_test(cell, float(table.axialStrain), float(table.pressure), inertial_number=float(table.inertialNumber),
+                 out=csv)
+    title = f"DEM {table.test}, {cell.n_grains} grains, {float(table.pressure) / 1e6:g} MPa"
+    if table.test == "biaxial":
+        from yade_fe2.commands.dem import plot_biaxial
+
+        plot_biaxial(d["curve"], csv[:-4] + ".png", title)
+    else:
+        elementtests.plot_undrained(d["curve"], csv[:-4] + ".png", title)
+    summary["dem"] = d["summary"]
+with open(os.path.join(out, f"summary.{tags['d.id']}.json"), "w") as f:
+    json.dump(dict(summary, params=tags["params"]), f, indent=1, default=float)
+print(json.dumps(summary, default=float))
+utils.waitIfBatch()
