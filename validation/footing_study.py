@@ -3,8 +3,9 @@
 A rigid rough strip footing of half-width B = 1 cm pushed into a weightless layer (6 × 4 cm, half
 of the problem by symmetry; :mod:`yade_fe2.fe2.footing`) under a surcharge p0 = 0.2 MPa, one
 50-grain GEM cell (seed 1, packed at p0: the mesh study's cell) at every Gauss point, to a
-settlement s/B = 0.5 in 50 steps, on the Q4 meshes 6×4 and 12×8 (``--quick``: 3×2, s/B = 0.05 in 5
-steps, 30-grain cells). Resumable; a run that stops keeps its converged steps and is reported.
+settlement s/B = 0.5 in 50 steps, on the Q4 meshes 6×4, 12×8 and 24×16 (the last about an hour
+on two workers; ``--quick``: 3×2, s/B = 0.05 in 5 steps, 30-grain cells). Resumable; a run that
+stops keeps its converged steps and is reported.
 
 The reference is Prandtl's ``N_q = exp(π tan φ) tan²(45° + φ/2)``, the bearing capacity ``q_u/p0``
 of a weightless rigid-plastic Mohr–Coulomb layer under a surcharge, for two friction angles of
@@ -18,7 +19,7 @@ at small strain, on coarse meshes, so its curve may still rise at s/B = 0.5.
 Writes ``validation/results/footing_study[_quick]/``: ``table.md``, ``table.json``, ``curves.png``
 (q/p0 against s/B for each mesh, with the two N_q) and each mesh's ``gamma_max``.
 
-    /usr/bin/python3 validation/footing_study.py [--quick] [--meshes 6x4,12x8] [--workers 2] [--results DIR]
+    /usr/bin/python3 validation/footing_study.py [--quick] [--meshes 6x4,12x8,24x16] [--workers 2] [--results DIR]
 """
 import argparse
 import json
@@ -37,14 +38,14 @@ SETTLEMENT_POINTS = (0.05, 0.1, 0.2, 0.3, 0.5)
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="30-grain cells, mesh 3x2, s/B = 0.05 in 5 steps")
-    ap.add_argument("--meshes", default=None, help="comma-separated NXxNY (default 6x4,12x8)")
+    ap.add_argument("--meshes", default=None, help="comma-separated NXxNY (default 6x4,12x8,24x16)")
     ap.add_argument("--settlement", type=float, default=None, help="final s/B (default 0.5)")
     ap.add_argument("--steps", type=int, default=None, help="default 50")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
     args = ap.parse_args(argv)
     q = args.quick
-    meshes = (args.meshes or ("3x2" if q else "6x4,12x8")).split(",")
+    meshes = (args.meshes or ("3x2" if q else "6x4,12x8,24x16")).split(",")
     grains = 30 if q else 50
     settlement = args.settlement or (0.05 if q else 0.5)
     steps = args.steps or (5 if q else 50)

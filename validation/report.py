@@ -247,9 +247,9 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   predicts.
 - **A strip footing against plasticity** (footing_study.py, beyond the paper): a rigid rough
   footing pushed into a weightless layer under p0 = 0.2 MPa, 50-grain cells, s/B to 0.5. The
-  footing pressure peaks at q/p0 = 21.7 (6 × 4 Q4) and 18.1 (12 × 8), both at s/B = 36 %; a
-  24 × 16 run on 3d8d1a37ef (stopped at s/B = 39 % to land the session, not in the table)
-  peaked at 14.5 at 30 % and fell to 7.7 as cells came apart. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
+  footing pressure peaks at q/p0 = 21.7 (6 × 4 Q4) and 18.1 (12 × 8), both at s/B = 36 %, and
+  14.5 (24 × 16, on 3d8d1a37ef: 6141 Newton iterations, 3734 s) at 30 %, falling to 7.7 at 39 %
+  as cells come apart (42 of 1536 at most) and ending at 8.1. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
   falls as the mesh is refined and the strain gathers under the footing's edge: the
   unregularised softening of the mesh study. The 12 × 8 run stops at s/B = 36 % (Newton did not
   converge at the smallest sub-step while the cells followed the iterates), reported with its
