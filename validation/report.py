@@ -276,11 +276,13 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   FE² meshes overestimate the DEM peak more (1.37–1.65×). The DEM specimen forms an X of bands
   at 50°/56°; no FE² run forms a clear band (band contrast at most 1.82 against the DEM's 3.71).
 - **Speed** (the goals are not met). A 200-grain GEM biaxial curve to 10 % (bench_cell.py,
-  2026-12-21 18:21) takes 2.99 s of solves against 1.16 s for the YADE DEM curve of the same
-  pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to the peak): GEM is
-  2.6× slower (2.1× at 17:23, the machine's speed drifting), against a goal of 10× faster. It
-  takes 0.14 s to the first peak; past it every step meets rearrangements (481 relaxation steps
-  and 33 pseudo-transient iterations per step on average). FE² against YADE FEMxDEM
+  2026-12-21 23:50, a quiet machine) takes 1.80 s of solves against 0.61 s for the YADE DEM
+  curve of the same pre-peak accuracy (I = 1.6e-3, whose halving changes σ1/σ3 by 0.72 % up to
+  the peak): GEM is 3.0× slower (2.1–2.6× in runs at 17:23 and 18:21), against a goal of 10×
+  faster. It takes 0.08 s to the first peak; past it every step meets rearrangements (481
+  relaxation steps and 33 pseudo-transient iterations per step on average). The floor: 100
+  steps of one Newton iteration each (1.52 ms with its factorization and the tangent) would
+  take 0.15 s, 4.0× faster than that DEM run, so 10× is out of reach for this design. FE² against YADE FEMxDEM
   (bench_fe2.py, 19:40, the peer measured in the same run on its own reduced problem and
   cells): 16.9× faster on the reduced problem, with our cells in equilibrium to 7e-9 against
   the peer's 0.027; extrapolated to the peer's 512 cells, 12.8× over the first 5 steps and
