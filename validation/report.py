@@ -179,7 +179,8 @@ def section_springs(res, report):
 FINDINGS = """## Summary (written after reading the results; the tables below are generated)
 
 - **Builds.** This file was made by `report.py` on GEM build 3d8d1a37ef (macro solver
-  cd2be6b7e9), 2026-12-21, on an AMD EPYC machine with 2 cores. That build is ae9d55f2bf plus
+  cd2be6b7e9, the hash of fe2/model.py; since the solver moved to fe2/solver.py the same code
+  hashes 051eb49ca0), 2026-12-21, on an AMD EPYC machine with 2 cores. That build is ae9d55f2bf plus
   one rule: a strain-driven increment beyond `SolverOptions.max_increment` (0.5) is refused at
   once (`validation/MEASUREMENTS.md` §3). The cell-level studies (sections 1–3) were rerun on
   ae9d55f2bf, their packings made anew by YADE where the cache lacked them, and again on
