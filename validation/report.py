@@ -194,9 +194,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   solved by KLU since the previous report, so the post-peak paths differ from its runs from
   the first step's last bits on. The 4 × 8 / 200-grain φ = 25° runs ran on a24195c25f, the same
   solver with another error message. The benchmarks (`bench_cell.py`, `bench_fe2.py`) ran on
-  310e9b14cd and ba27e72d69, the same numerics. By reference from earlier builds:
-  `gem_vs_dem.py` and `localization_study.py` (cell-level, d5cadb574f: later builds give the
-  same GEM curves to the last bit), the `--accept-tol` variants (identical to the default run
+  310e9b14cd and ba27e72d69, the same numerics; bench_cell.py again on 3d8d1a37ef. Rerun on
+  3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
+  DEM curves moved in their last digits before the peak and by up to 12 % past it, since the
+  DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
+  new `undrained_study.py`. By reference from earlier builds: the `--accept-tol` variants (identical to the default run
   figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
   d5cadb574f), `peer_study.py`, the trial profiles and `grow_after_study.py` (476a1fa467 and
   earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
