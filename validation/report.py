@@ -196,8 +196,8 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   solver with another error message. The benchmarks (`bench_cell.py`, `bench_fe2.py`) ran on
   310e9b14cd and ba27e72d69, the same numerics; bench_cell.py again on 3d8d1a37ef. Rerun on
   3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
-  DEM curves moved in their last digits before the peak and by up to 12 % past it, since the
-  DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
+  DEM curves moved by up to 0.57 % in σ1/σ3 before GEM's first peak and 41 % at a point past
+  it, their round-off changed since the DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
   new `undrained_study.py`. By reference from earlier builds: the `--accept-tol` variants (identical to the default run
   figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
   d5cadb574f), `peer_study.py`, the trial profiles and `grow_after_study.py` (476a1fa467 and
