@@ -260,8 +260,8 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
 - **Undrained (constant-volume) biaxial tests** (undrained_study.py, beyond the paper; 200-grain
   cells at 0.2 MPa, seeds 1–3, GEM in 100 steps to 5 %): on dense cells GEM and YADE DEM at
   I = 2.5e-5 agree in q to 0.59 % on average (1.42 % at most) up to 2 %, the cells dilating to
-  p = 1.6–1.8 p0 there; GEM took 0.6–1.4 s against 4.5–5.1 s of DEM at I = 1e-4 (which agrees
-  with it to about 1 %). Loose cells (packed with contact friction 30°, e = 0.25–0.28) peak at
+  p = 1.6–1.8 p0 there; GEM took 0.6–1.5 s, and DEM at the rate of the same accuracy up to 1 %
+  (I = 4e-4, whose halving changes q by 0.53 %) 1.15 s on seed 1 against GEM's 1.54 s. Loose cells (packed with contact friction 30°, e = 0.25–0.28) peak at
   q = 14–105 kPa and collapse; two of three liquefy in GEM (p → 0 at 0.39 % and 1.49 %), and the
   DEM paths past the peak depend on the rate (at I = 1e-4 the same two liquefy, at 0.37 % and
   2.95 %; at 2.5e-5 only one, at 3.45 %).

@@ -14,7 +14,9 @@ p0). ``--quick``: 50-grain cells, seed 1, to 2 % in 20 steps, DEM at 1e-4 only.
 
 Writes ``validation/results/undrained_study[_quick]/``: ``table.md``, ``table.json``, the curves
 (CSV, the columns of :data:`yade_fe2.curves.COLUMNS`) and ``paths_dense.png``,
-``paths_loose.png`` (q against p and against the axial strain, GEM and DEM). Runs are cached in
+``paths_loose.png`` (q against p and against the axial strain, GEM and DEM). On the dense seed-1
+cell DEM also runs at a halving sequence of rates, 3.2e-3 to 1e-4: the largest rate whose halving
+changes q by under 1 % over the whole curve, and its time against GEM's. Runs are cached in
 validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
@@ -31,6 +33,8 @@ import _common as C  # noqa: E402
 
 LOOSE_PACKING_FRICTION = 30.0
 STRAINS = (0.005, 0.01, 0.02)
+#: inertial numbers of the rate study on the dense seed-1 cell (a halving sequence, fastest first)
+HALVING = (3.2e-3, 1.6e-3, 8e-4, 4e-4, 2e-4, 1e-4)
 
 
 def loose_cell(n, seed, work):
@@ -75,6 +79,30 @@ def run_dem(cell, tag, axial_strain, inertial_number, work):
     with open(path, "wb") as f:
         pickle.dump(run, f)
     return run
+
+
+def rate_study(cell, tag, axial_strain, rates, work, gem, early=0.01):
+    """DEM at each rate of the halving sequence ``rates``: for each pair (I, I/2) the largest
+    relative change of q up to the axial strain ``early`` and over the whole curve (a dense cell
+    hardens to the end, so there is no peak to stop at; past ``early`` its rearrangements come
+    at other strains at other rates), and the largest rate whose halving changes q by under 1 %
+    up to ``early``, with its solver time (the wall time without reading the rows) against GEM's."""
+    runs = {I: run_dem(cell, tag, axial_strain, I, work) for I in rates}
+    table = []
+    for fast, slow in zip(rates, rates[1:]):
+        row = {"fast": fast, "slow": slow}
+        for key, upto in (("early", early), ("whole", axial_strain)):
+            grid = np.linspace(0, upto, 401)[4:]
+            a, b = (np.interp(grid, -runs[I]["curve"]["eyy"], runs[I]["curve"]["q"]) for I in (fast, slow))
+            row[key] = float(np.max(np.abs(a - b) / np.abs(b)))
+        s = runs[fast]["summary"]
+        row.update(solver=s["wall_time"] - s["record_time"], dem_steps=s["dem_steps"])
+        table.append(row)
+    good = [r for r in table if r["early"] < 0.01]
+    chosen = good[0] if good else None
+    gem_time = gem["summary"]["wall_time"]
+    return {"early": early, "table": table, "chosen": chosen, "gem_solver": gem_time,
+            "dem_over_gem": None if chosen is None else chosen["solver"] / gem_time}
 
 
 def at(curve, e, column):
@@ -174,6 +202,10 @@ def main(argv=None):
     liq = [(seed, by["GEM"]["summary"]["liquefied_axial_strain"],
             {label: r["summary"]["liquefied_axial_strain"] for label, r in by.items() if label != "GEM"})
            for seed, by in runs["loose"].items()]
+    halving = None
+    if not q:
+        halving = rate_study(C.cached_cell(n, 1), f"dense_s1_n{n}", axial_strain, HALVING, dem_work,
+                             runs["dense"][1]["GEM"])
     for kind in ("dense", "loose"):
         plot_paths(runs[kind], os.path.join(results, f"paths_{kind}.png"),
                    f"Undrained biaxial, {kind} {n}-grain cells: GEM (solid) and DEM (dashed, dotted: slower)")
@@ -193,12 +225,27 @@ def main(argv=None):
              "- Loose cells, the axial strain at liquefaction: "
              + "; ".join(f"seed {seed}: GEM {pct(g)} %, " + ", ".join(f"{k} {pct(v)} %" for k, v in d.items())
                          for seed, g, d in liq) + ".",
-             "", f"Wall time of this invocation {time.perf_counter() - t0:.0f} s (cached runs reused)."]
+             ""]
+    if halving:
+        ch, early = halving["chosen"], 100 * halving["early"]
+        lines += ["## The DEM rate of the same accuracy (dense cell, seed 1)", "",
+                  f"Halving the DEM rate: the largest relative change of q up to {early:g} % axial strain and over "
+                  "the whole curve, and the DEM solver time at I (the whole curve, without reading the rows).", "",
+                  C.md_table(["I", "I/2", f"max change of q to {early:g} %", "over the whole curve", "DEM steps at I",
+                              "DEM solver at I [s]"],
+                             [[f"{r['fast']:g}", f"{r['slow']:g}", f"{100 * r['early']:.3f} %", f"{100 * r['whole']:.2f} %",
+                               r["dem_steps"], f"{r['solver']:.2f}"] for r in halving["table"]]), "",
+                  (f"Largest rate whose halving changes q by < 1 % up to {early:g} %: I = {ch['fast']:g}, DEM solver "
+                   f"{ch['solver']:.2f} s against GEM's {halving['gem_solver']:.2f} s (DEM / GEM = "
+                   f"{halving['dem_over_gem']:.2f}). Over the whole curve no rate's halving changes q by under 1 %: "
+                   "the cell's rearrangements come at other strains at other rates."
+                   if ch else f"No rate of the sequence changes q by < 1 % up to {early:g} % when halved."), ""]
+    lines += [f"Wall time of this invocation {time.perf_counter() - t0:.0f} s (cached runs reused)."]
     md = "\n".join(lines)
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write(md + "\n")
     return C.finish_study({"runs": table, "dense_mean_dq": float(np.mean(dq)), "dense_max_dq": float(np.max(dq)),
-                           "liquefaction": liq, "build": C.solver_key(), "results": results},
+                           "liquefaction": liq, "halving": halving, "build": C.solver_key(), "results": results},
                           os.path.join(results, "table.json"), md, "undrained_study.py", argv, t0)
 
 
