@@ -2,8 +2,9 @@
 
 :func:`biaxial` runs a drained biaxial test of a periodic cell, :func:`undrained` an undrained
 (constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo). The drained
-test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral stress and ``σ_xy = 0`` by a servo on
-the symmetric velocity gradient of the cell (no cell rotation), ``ε_zz = 0``. The contact law is
+test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
+stress and ``σ_xy = 0`` by a servo on the symmetric velocity gradient of the cell (no cell
+rotation), ``ε_zz = 0``. The contact law is
 the cell's (linear springs of constant kn, kt; Coulomb friction; see :mod:`yade_fe2.yadeio`),
 with Cundall's local ("state") damping of the grain motion.
 
@@ -237,7 +238,7 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
         max_unbalanced=max_unbalanced, chunk=servo_interval, what="the consolidation before the biaxial test")
     O.cell.velGrad = mne.Matrix3.Zero
     snap = yadeio.cell_from_scene(material=cell.material)
-    a = affine_stiffness(snap)[[0, 2]] / s3
+    a = None if constant_volume else affine_stiffness(snap)[[0, 2]] / s3
     if servo_tau is None:
         servo_tau = SERVO_TAU * servo_interval * dt
     ramp_time = RAMP * servo_tau
@@ -284,21 +285,21 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
                     writer.write(row)
                 if progress:
                     progress(row)
-                a = np.maximum(affine_stiffness(snap)[[0, 2]] / s3, 1e-3)
+                if not constant_volume:
+                    a = np.maximum(affine_stiffness(snap)[[0, 2]] / s3, 1e-3)
                 record_time += time.perf_counter() - t_row
                 k += 1
                 if k == len(targets):
                     break
-            s = yadeio.stress_from_scene(thick)
-            e = (s[[0, 2]] - target) / s3
             # steps to the next record (never past it), at most servo_interval
             dstrain = targets[k] - (-eyy)
             ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
             n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
-            h = n * dt
-            if e_prev is not None:
-                rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * h
-            e_prev = e
+            if not constant_volume:  # the servo on σxx, σxy
+                e = (yadeio.stress_from_scene(thick)[[0, 2]] - target) / s3
+                if e_prev is not None:
+                    rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * (n * dt)
+                e_prev = e
             ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
             lyy = -ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
             exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
