@@ -261,10 +261,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   cells at 0.2 MPa, seeds 1–3, GEM in 100 steps to 5 %): on dense cells GEM and YADE DEM at
   I = 2.5e-5 agree in q to 0.59 % on average (1.42 % at most) up to 2 %, the cells dilating to
   p = 1.6–1.8 p0 there; GEM took 0.6–1.5 s, and DEM at the rate of the same accuracy up to 1 %
-  (I = 4e-4, whose halving changes q by 0.53 %) 1.15 s on seed 1 against GEM's 1.54 s. Loose cells (packed with contact friction 30°, e = 0.25–0.28) peak at
-  q = 14–105 kPa and collapse; two of three liquefy in GEM (p → 0 at 0.39 % and 1.49 %), and the
-  DEM paths past the peak depend on the rate (at I = 1e-4 the same two liquefy, at 0.37 % and
-  2.95 %; at 2.5e-5 only one, at 3.45 %).
+  (I = 4e-4, whose halving changes q by 0.53 %) about as long: 1.15 and 1.50 s on seed 1 in two
+  runs, against GEM's 1.54 and 1.39 s. Loose cells (packed with contact friction 30°,
+  e = 0.25–0.28) peak at q = 14–105 kPa and collapse; two of three liquefy in GEM (p → 0 at
+  0.39 % and 1.49 %), and the DEM paths past the peak depend on the rate (at I = 1e-4 the same
+  two liquefy, at 0.37 % and 2.95 %; at 2.5e-5 only one, at 3.45 %).
 - **Shear bands from the cells** (localization_study.py): the condensed tangent of a 200-grain
   cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
   at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
