@@ -117,3 +117,12 @@ def test_cli_cell_and_dem_undrained(dense, tmp_path):
         assert s["initial_p"] == pytest.approx(2e5, rel=2e-3)
         assert s["max_ev"] < 1e-6
     assert out["dem"]["peak_q"] == pytest.approx(out["cell"]["peak_q"], rel=0.05)
+
+
+def test_consolidates_to_another_initial_pressure(dense):
+    g = elementtests.undrained(dense, axial_strain=0.002, steps=4, pressure=3e5)
+    d = dem.undrained(dense, 0.002, pressure=3e5, inertial_number=1e-3, n_records=20)
+    assert g["summary"]["initial_p"] == pytest.approx(3e5, rel=1e-8)   # GEM's stress-driven steps, to tol
+    assert d["summary"]["initial_p"] == pytest.approx(3e5, rel=5e-3)   # DEM's servo, to its 2e-3
+    assert g["summary"]["preparation_steps"] >= 1
+    assert g["curve"]["q"][0] < 1e-6 * 3e5                               # isotropic at the start
