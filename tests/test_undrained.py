@@ -126,3 +126,32 @@ def test_consolidates_to_another_initial_pressure(dense):
     assert d["summary"]["initial_p"] == pytest.approx(3e5, rel=5e-3)   # DEM's servo, to its 2e-3
     assert g["summary"]["preparation_steps"] >= 1
     assert g["curve"]["q"][0] < 1e-6 * 3e5                               # isotropic at the start
+
+
+def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
+    """On the loose cell, whose steps relax and collapse, a stopped test resumed from its
+    checkpoint gives the uninterrupted curve to the last bit; another pressure is refused."""
+    import csv
+
+    from yade_fe2 import curves
+
+    full, part = str(tmp_path / "full"), str(tmp_path / "part")
+    kw = dict(axial_strain=0.02, steps=10)
+    elementtests.undrained(loose, out=full, **kw)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_6(row):
+        if row["step"] == 6:
+            raise Stop
+
+    with pytest.raises(Stop):
+        elementtests.undrained(loose, out=part, progress=stop_after_6, **kw)
+    res = elementtests.undrained(loose, out=part, resume=True, **kw)
+    assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 10
+    k = curves.NAMES.index("wall_time")
+    rows = [[r[:k] + r[k + 1:] for r in csv.reader(open(f"{d}/gem_undrained.csv"))] for d in (full, part)]
+    assert len(rows[0]) == 12 and rows[0] == rows[1]
+    with pytest.raises(InputError, match="another run"):
+        elementtests.undrained(loose, out=part, resume=True, pressure=3e5, **kw)
