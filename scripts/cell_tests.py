@@ -38,13 +38,13 @@ from yade.params import table  # noqa: E402  (filled by readParamsFromTable)
 from yade_fe2 import dem, elementtests, structure  # noqa: E402
 from yade_fe2.cell import Material  # noqa: E402
 from yade_fe2.packing import pack_cell  # noqa: E402
+from yade_fe2.yadeenv import job_tags  # noqa: E402
 from yade_fe2.yadeio import export_scene  # noqa: E402
 
 if table.test not in ("biaxial", "undrained"):
     raise ValueError(f"test must be 'biaxial' or 'undrained', got {table.test!r}")
-# the packing and the DEM test reset YADE's Omega, its tags with it: read them first
-tags = {k: O.tags[k] for k in ("description", "d.id", "params")}  # noqa: F821 (YADE's Omega)
-out = os.path.join(table.outDir, tags["description"] or "default")
+tags = job_tags()  # first: the packing and the DEM test reset YADE's Omega, its tags with it
+out = os.path.join(table.outDir, tags["description"])
 os.makedirs(out, exist_ok=True)
 path = os.path.join(out, "cell.npz")
 if os.path.exists(path):

@@ -34,8 +34,10 @@ utils.readParamsFromTable(
 from yade.params import table  # noqa: E402  (filled by readParamsFromTable)
 
 from yade_fe2.fe2 import run_biaxial  # noqa: E402
+from yade_fe2.yadeenv import job_tags  # noqa: E402
 
-out = os.path.join(table.outDir, O.tags["description"] or "default")  # noqa: F821 (YADE's Omega)
+tags = job_tags()
+out = os.path.join(table.outDir, tags["description"])
 summary = run_biaxial(
     out, sigma3=float(table.sigma3), axial_strain=float(table.axialStrain), steps=int(table.steps),
     mesh=table.mesh, element=table.element, law=table.law, grains=int(table.grains),
@@ -44,7 +46,7 @@ summary = run_biaxial(
     mode="processes" if int(table.workers) > 1 else "serial", workers=int(table.workers),
     grow_after=int(table.growAfter) or None, resume=True,
 )
-with open(os.path.join(out, f"summary.{O.tags['d.id']}.json"), "w") as f:  # noqa: F821
-    json.dump(dict(summary, params=O.tags["params"]), f, indent=1)  # noqa: F821
+with open(os.path.join(out, f"summary.{tags['d.id']}.json"), "w") as f:
+    json.dump(dict(summary, params=tags["params"]), f, indent=1)
 print(json.dumps(summary))
 utils.waitIfBatch()

@@ -36,8 +36,10 @@ utils.readParamsFromTable(
 from yade.params import table  # noqa: E402  (filled by readParamsFromTable)
 
 from yade_fe2.fe2.footing import run_footing  # noqa: E402
+from yade_fe2.yadeenv import job_tags  # noqa: E402
 
-out = os.path.join(table.outDir, O.tags["description"] or "default")  # noqa: F821 (YADE's Omega)
+tags = job_tags()
+out = os.path.join(table.outDir, tags["description"])
 summary = run_footing(
     out, surcharge=float(table.surcharge), settlement=float(table.settlement), steps=int(table.steps),
     half_width=float(table.halfWidth), width=float(table.width), depth=float(table.depth),
@@ -46,7 +48,7 @@ summary = run_footing(
     smooth=bool(table.smooth), mode="processes" if int(table.workers) > 1 else "serial",
     workers=int(table.workers), resume=True,
 )
-with open(os.path.join(out, f"summary.{O.tags['d.id']}.json"), "w") as f:  # noqa: F821
-    json.dump(dict(summary, params=O.tags["params"]), f, indent=1)  # noqa: F821
+with open(os.path.join(out, f"summary.{tags['d.id']}.json"), "w") as f:
+    json.dump(dict(summary, params=tags["params"]), f, indent=1)
 print(json.dumps(summary))
 utils.waitIfBatch()

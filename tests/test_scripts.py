@@ -102,3 +102,17 @@ def test_cell_tests_batch_gem_and_dem_drained_and_undrained(tmp_path):
     # the same packing (seed 1), the same initial stiffness by GEM and DEM within a few percent
     assert d["dem"]["young"] == pytest.approx(d["gem"]["young"], rel=0.1)
     assert u["dem"]["shear_modulus"] == pytest.approx(u["gem"]["shear_modulus"], rel=0.1)
+
+
+def test_a_script_without_a_table_runs_as_default(tmp_path):
+    """``yade -n -x script.py`` (the scripts' single-run mode) has no table, so YADE sets no
+    ``description`` tag: job_tags names the run "default" (the FE² scripts failed there with a
+    KeyError before)."""
+    script = tmp_path / "job.py"
+    script.write_text("import json\nfrom yade import utils\nutils.readParamsFromTable(a=1, noTableOk=True)\n"
+                      "from yade_fe2.yadeenv import job_tags\nprint('TAGS', json.dumps(job_tags()))\n")
+    proc = subprocess.run(["yade", "-n", "-x", str(script)], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    line = next(l for l in proc.stdout.splitlines() if l.startswith("TAGS "))
+    tags = json.loads(line[5:])
+    assert tags["description"] == "default" and tags["d.id"] and tags["params"] == ""

@@ -71,3 +71,14 @@ def _remove_temporary_folder_at_exit(tmp_filename):
             shutil.rmtree(folder)
 
     atexit.register(remove)
+
+
+def job_tags():
+    """The tags of a YADE script's job, from YADE's ``O.tags``: ``description`` (the table
+    line's; ``"default"`` in a run without a table, ``yade -n -x script.py``, where yade-batch
+    sets none), ``d.id`` (unique across runs) and ``params`` (the table's values, ``""`` without
+    one). Read them before anything resets ``Omega``: a packing or a DEM test does."""
+    tags = import_yade().Omega().tags
+    keys = set(tags.keys())
+    return {"description": (tags["description"] if "description" in keys else "") or "default",
+            "d.id": tags["d.id"], "params": tags["params"] if "params" in keys else ""}
