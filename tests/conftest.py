@@ -10,6 +10,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 from yade_fe2.cell import Cell, Contacts, Material  # noqa: E402
 
 
+def csv_without_wall_time(path):
+    """The rows of a curve CSV (its header first) as text, without the ``wall_time`` column: equal
+    texts mean bitwise equal floats (the files hold ``repr``). Tests import it from here."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    k = rows[0].index("wall_time")
+    return [r[:k] + r[k + 1:] for r in rows]
+
+
 def lattice_cell(kind, nx, ny, r, fn=-1.0, spacing=None, material=None):
     """A periodic ``'square'`` or ``'hex'`` lattice of equal disks of radius ``r``.
 

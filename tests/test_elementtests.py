@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import csv_without_wall_time
 
 from yade_fe2 import curves, elementtests
 from yade_fe2.cell import Cell
@@ -43,11 +44,6 @@ def biax(cell50, tmp_path_factory):
 def csv_rows(path):
     with open(path, newline="") as f:
         return list(csv.reader(f))
-
-
-def without_wall_time(rows):
-    k = curves.NAMES.index("wall_time")
-    return [r[:k] + r[k + 1:] for r in rows]
 
 
 def full_love_stress(cell):
@@ -154,10 +150,10 @@ def test_resume_is_bitwise(cell50, tmp_path):
         f.write("3,garbage\n")
     res = elementtests.biaxial(cell50, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 6
-    a = csv_rows(os.path.join(full, "gem_biaxial.csv"))
-    b = csv_rows(os.path.join(part, "gem_biaxial.csv"))
+    a = csv_without_wall_time(os.path.join(full, "gem_biaxial.csv"))
+    b = csv_without_wall_time(os.path.join(part, "gem_biaxial.csv"))
     assert len(a) == len(b) == 8
-    assert without_wall_time(a) == without_wall_time(b)  # identical text: bitwise floats
+    assert a == b  # identical text: bitwise floats
 
 
 def test_checkpoints_at_the_interval_the_end_and_an_early_stop(cell50, tmp_path, monkeypatch):
@@ -223,7 +219,7 @@ def test_failed_step_stops_keeps_converged_rows_and_resumes(cell50, tmp_path, mo
     monkeypatch.setattr(GemCell, "step", real)
     res = elementtests.biaxial(cell50, axial_strain=0.01, steps=4, out=out, resume=True)
     ref = elementtests.biaxial(cell50, axial_strain=0.01, steps=4, out=str(tmp_path / "ref"))
-    assert without_wall_time(csv_rows(res["files"]["csv"])) == without_wall_time(csv_rows(ref["files"]["csv"]))
+    assert csv_without_wall_time(res["files"]["csv"]) == csv_without_wall_time(ref["files"]["csv"])
 
 
 def test_real_solver_failure_is_reported(cell50, tmp_path):

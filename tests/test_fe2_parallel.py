@@ -1,5 +1,4 @@
 """FE² point sets: serial = worker processes = MPI, bitwise; errors cross process boundaries."""
-import csv
 import faulthandler
 import os
 import subprocess
@@ -7,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import csv_without_wall_time
 
 from yade_fe2 import cli
 from yade_fe2.errors import ConvergenceError
@@ -19,10 +19,7 @@ ARGS = ["fe2", "biaxial", "--law", "toy", "--heterogeneous", "--seed", "3", "--s
 
 
 def curve_without_wall_time(folder):
-    with open(os.path.join(folder, "curve.csv"), newline="") as f:
-        rows = list(csv.reader(f))
-    k = rows[0].index("wall_time")
-    return [r[:k] + r[k + 1:] for r in rows]
+    return csv_without_wall_time(os.path.join(folder, "curve.csv"))
 
 
 def h5_arrays(folder):

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import csv_without_wall_time
 
 from yade_fe2 import dem, elementtests
 from yade_fe2.errors import InputError
@@ -131,10 +132,6 @@ def test_consolidates_to_another_initial_pressure(dense):
 def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
     """On the loose cell, whose steps relax and collapse, a stopped test resumed from its
     checkpoint gives the uninterrupted curve to the last bit; another pressure is refused."""
-    import csv
-
-    from yade_fe2 import curves
-
     full, part = str(tmp_path / "full"), str(tmp_path / "part")
     kw = dict(axial_strain=0.02, steps=10)
     elementtests.undrained(loose, out=full, **kw)
@@ -150,8 +147,7 @@ def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
         elementtests.undrained(loose, out=part, progress=stop_after_6, **kw)
     res = elementtests.undrained(loose, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 10
-    k = curves.NAMES.index("wall_time")
-    rows = [[r[:k] + r[k + 1:] for r in csv.reader(open(f"{d}/gem_undrained.csv"))] for d in (full, part)]
+    rows = [csv_without_wall_time(f"{d}/gem_undrained.csv") for d in (full, part)]
     assert len(rows[0]) == 12 and rows[0] == rows[1]
     with pytest.raises(InputError, match="another run"):
         elementtests.undrained(loose, out=part, resume=True, pressure=3e5, **kw)
