@@ -237,8 +237,7 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
         [-s3, -s3, 0.0], s3, 10.0 * strain_rate, thickness=thick, stress_tol=consolidation_tol,
         max_unbalanced=max_unbalanced, chunk=servo_interval, what="the consolidation before the biaxial test")
     O.cell.velGrad = mne.Matrix3.Zero
-    snap = yadeio.cell_from_scene(material=cell.material)
-    a = None if constant_volume else affine_stiffness(snap)[[0, 2]] / s3
+    a = None if constant_volume else affine_stiffness(yadeio.cell_from_scene(material=cell.material))[[0, 2]] / s3
     if servo_tau is None:
         servo_tau = SERVO_TAU * servo_interval * dt
     ramp_time = RAMP * servo_tau
