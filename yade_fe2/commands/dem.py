@@ -26,7 +26,6 @@ def add_parser(sub):
     _common(b)
     b.add_argument("--lateral-stress", type=float, default=None, metavar="PA",
                    help="confining stress σ3 [Pa], compression positive (default: the cell's -σxx)")
-    b.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
     b.set_defaults(run=run_biaxial)
     u = dsub.add_parser(
         "undrained", help="undrained (constant-volume) biaxial test: εyy driven compressive, area held",
@@ -37,7 +36,6 @@ def add_parser(sub):
     _common(u)
     u.add_argument("--pressure", type=float, default=None, metavar="PA",
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
-    u.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
     u.set_defaults(run=run_undrained)
 
 
@@ -49,6 +47,7 @@ def _common(p):
                    help="axial strain rate [1/s] (default: from --inertial-number)")
     p.add_argument("--inertial-number", type=float, default=1e-4,
                    help="inertial number I = rate·d·sqrt(ρ/p) of the default rate (default 1e-4)")
+    p.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
     p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
     add_json_flag(p)
 
