@@ -184,6 +184,47 @@ def test_cut_back_sub_steps_grow_again_and_resume_the_same(tmp_path):
         run_biaxial(str(tmp_path / "bad"), factory=HardStart, grow_after=0, **kw)
 
 
+def test_a_stopped_run_resumes_with_more_cutbacks(tmp_path):
+    """The hard start needs 1/32 of a step: with 4 cut-backs the run stops in step 1, and
+    resumed with 6 it ends with the curve of a run that had 6 from the start, to the last bit.
+    A run that crashes in mid-step resumes with 8 (the checkpoint's position rescaled to the
+    finer unit) to the same curve, and with 4 it is refused: its sub-step is finer than 4 allow.
+    The changes are kept in the summary; other settings still may not change."""
+    from yade_fe2.curves import read_curve
+    from yade_fe2.fe2.checkpoint import load_checkpoint
+
+    kw = dict(sigma3=S3, axial_strain=0.01, steps=2, mesh="1x2", smooth=True, vtk=False, hdf5=False,
+              plots=False, save_cells="none")
+    plain = run_biaxial(str(tmp_path / "plain"), factory=HardStart, max_cutbacks=6, **kw)
+    ref = read_curve(str(tmp_path / "plain" / "curve.csv"))
+    out = str(tmp_path / "stopped")
+    with pytest.raises(ConvergenceError, match="failed even after 4 cutbacks.*--resume --max-cutbacks"):
+        run_biaxial(out, factory=HardStart, max_cutbacks=4, **kw)
+    with pytest.raises(InputError, match="other parameters.*sigma3.*only max_iter, max_cutbacks"):
+        run_biaxial(out, factory=HardStart, max_cutbacks=6, resume=True, **dict(kw, sigma3=3e5))
+    again = run_biaxial(out, factory=HardStart, max_cutbacks=6, resume=True, **kw)
+    assert again["budget_changes"] == [{"step": 0, "lam": 0.0, "changed": {"max_cutbacks": [4, 6]}}]
+    assert plain["budget_changes"] == []
+    c = read_curve(os.path.join(out, "curve.csv"))
+    assert np.array_equal(c["syy"], ref["syy"]) and np.array_equal(c["exx"], ref["exx"])
+
+    out = str(tmp_path / "crashed")
+    HardStart.commits, HardStart.crash_at = 0, 8 * 11   # 8 points: the 11th converged sub-step of 1/32
+    try:
+        with pytest.raises(RuntimeError, match="crash"):
+            run_biaxial(out, factory=HardStart, max_cutbacks=6, **kw)
+    finally:
+        HardStart.crash_at = None
+    saved = load_checkpoint(os.path.join(out, "checkpoint.pkl"))["solver"]
+    assert saved["step"] == 0 and saved["pos"] == 10 * 2 and saved["level"] == 5
+    with pytest.raises(InputError, match="sub-step of 1/32 .*max_cutbacks >= 5"):
+        run_biaxial(out, factory=HardStart, max_cutbacks=4, resume=True, **kw)
+    finer = run_biaxial(out, factory=HardStart, max_cutbacks=8, resume=True, **kw)
+    assert finer["budget_changes"][0]["lam"] == 10 / 32 / 2 and finer["cutbacks"] == plain["cutbacks"]
+    c = read_curve(os.path.join(out, "curve.csv"))
+    assert np.array_equal(c["syy"], ref["syy"]) and np.array_equal(c["exx"], ref["exx"])
+
+
 class Jump(HyperbolicElastic):
     """A law whose σ_xx jumps (by σ3) at ε_xx = 0.001: no lateral equilibrium exists near it."""
 

@@ -97,7 +97,8 @@ def _add_common(b, mesh, save_cells="centre", cells_help="centre, none or i,j,k"
     g.add_argument("--mpi", action="store_true", help="distribute the points over MPI ranks (run under mpirun)")
     g = b.add_argument_group("output")
     g.add_argument("--out", required=True, help="output folder")
-    g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl (fresh start if none)")
+    g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl (fresh start if none); "
+                   "only --max-iter, --max-cutbacks and --last-follow-iter may differ from the stopped run's")
     g.add_argument("--overwrite", action="store_true", help="start afresh even if OUT holds a run")
     g.add_argument("--save-cells", default=save_cells, help=f"Gauss points whose cell is saved every step: {cells_help}")
     g.add_argument("--plot-every", type=int, default=None, help="redraw the PNGs every N steps (default steps/10)")

@@ -5,19 +5,22 @@ import os
 
 from ..errors import InputError
 from .checkpoint import load_checkpoint
-from .solver import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, Solver
+from .solver import COLLAPSE_JUMP, FOLLOW_TOL, LAST_FOLLOW_TOL, LINE_SEARCH, MAX_STRAIN_CHANGE, RESUME_BUDGETS, Solver
 from .points import make_points
 
 __all__ = ["run_problem"]
 
 
 def _check_config(saved, current):
+    """Raise InputError where the checkpoint's ``saved`` config and the ``current`` one differ
+    in anything but the budgets of :data:`~yade_fe2.fe2.solver.RESUME_BUDGETS`."""
     keys = sorted(set(saved) | set(current))
     diff = [f"{k}: checkpoint {saved.get(k)!r} vs now {current.get(k)!r}" for k in keys
-            if saved.get(k) != current.get(k)]
+            if saved.get(k) != current.get(k) and k not in RESUME_BUDGETS]
     if diff:
         raise InputError("the checkpoint was written by a run with other parameters ("
-                         + "; ".join(diff) + "); resume with the same parameters or use a fresh output folder")
+                         + "; ".join(diff) + "); resume with the same parameters or use a fresh output folder "
+                         f"(of the solver's settings only {', '.join(RESUME_BUDGETS)} may change on resume)")
 
 
 def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=None, resume=False,
@@ -45,7 +48,8 @@ def run_problem(model, factory, steps, *, mode="serial", workers=1, checkpoint=N
         Checkpoint path, written after every converged step.
     resume : bool
         Continue from ``checkpoint`` if it exists (fresh start otherwise). The checkpoint's
-        ``config`` must equal ``config``.
+        ``config`` must equal ``config`` but for the budgets of
+        :data:`~yade_fe2.fe2.solver.RESUME_BUDGETS`.
     config : dict, optional
         Parameters that define the run (compared on resume).
     observers : list or callable

@@ -220,6 +220,8 @@ def case_summary(out, done, model, curve, cells, where):
         "elements": model.n_elements,
         "initial_residual": float(solver.initial_residual),
         "resumed": bool(solver.resumed),
+        # resumes with other budgets (RESUME_BUDGETS): [{"step", "lam", "changed": {key: [old, new]}}]
+        "budget_changes": list(solver.budget_changes),
         # first step where a point's tangent admits a shear band (None: none did)
         "ellipticity_lost_step": lost_step,
         f"ellipticity_lost_{name}": at(lost_step),

@@ -19,7 +19,7 @@ from ..localization import Ellipticity, ellipticity
 from .model import direct_solve, norm
 
 __all__ = ["Solver", "StepRecord", "no_stiffness", "FOLLOW_TOL", "LAST_FOLLOW_TOL", "LINE_SEARCH",
-           "BACKTRACK_GROWTH", "COLLAPSE_JUMP", "MAX_STRAIN_CHANGE"]
+           "BACKTRACK_GROWTH", "COLLAPSE_JUMP", "MAX_STRAIN_CHANGE", "RESUME_BUDGETS"]
 
 log = logging.getLogger("yade_fe2.fe2")
 
@@ -35,6 +35,13 @@ COLLAPSE_JUMP = 0.1
 #: default largest change of a Gauss point's strain (any component) by one Newton correction
 #: (:class:`Solver`); larger corrections are scaled down to it
 MAX_STRAIN_CHANGE = 1e-2
+#: settings of the run's ``config`` that a resumed run may change: budgets of the search for a
+#: step's solution, not parameters of the problem or of its accuracy. A run stopped because a
+#: step failed even after its cut-backs can go on with more of them. The path up to the
+#: checkpoint is kept; later steps differ from those of an uninterrupted run with the new
+#: budgets only where the old ones ran out or, for ``max_cutbacks``, where a sub-step was the
+#: smallest under one and not under the other. Each change is kept in ``Solver.budget_changes``.
+RESUME_BUDGETS = ("max_iter", "max_cutbacks", "last_follow_iter")
 #: default largest number of halvings of a Newton correction (:class:`Solver`): none
 LINE_SEARCH = 0
 #: a Newton correction is halved when it multiplies the unbalanced force by more than this (:class:`Solver`)
@@ -307,6 +314,7 @@ class Solver:
         self._free = model.free_dofs
         self._fixed = model.dirichlet_dofs
         self.records = []
+        self.budget_changes = []
 
     # ------------------------------------------------------------------ state
     def _initial_state(self):
@@ -341,10 +349,14 @@ class Solver:
             "capped_corrections": self.capped_corrections,
             "regrown_substeps": self.regrown_substeps,
             "run_at_level": self._run_at_level,
+            "max_cutbacks": self.max_cutbacks,
+            "budget_changes": list(self.budget_changes),
         }
 
-    def _restore(self, s):
-        self.u, self.pos, self.step, self.level = s["u"], s["pos"], s["step"], s["level"]
+    def _restore(self, s, config):
+        """Restore the solver state ``s`` of a checkpoint whose run had the ``config``."""
+        self.u, self.pos, self.step, self.level = s["u"], self._rescaled_pos(s, config), s["step"], s["level"]
+        self.budget_changes = list(s.get("budget_changes", ()))
         self.stress, self.tangent, self.fint = s["stress"], s["tangent"], s["fint"]
         self.wall_base = s["wall_time"]
         self.loose_steps = s.get("loose_steps", 0)
@@ -359,6 +371,20 @@ class Solver:
         self.initial_residual = s["initial_residual"]
         self._step_iters, self._step_res, self._step_sub, self._step_cut = s["step_stats"]
         self.records = list(s["records"])
+
+    def _rescaled_pos(self, s, config):
+        """The checkpoint's position ``s["pos"]`` in this run's units: a step is ``2**max_cutbacks``
+        units, and a resumed run may have another ``max_cutbacks`` (:data:`RESUME_BUDGETS`)."""
+        saved = int(s.get("max_cutbacks", config.get("max_cutbacks", self.max_cutbacks)))
+        pos = int(s["pos"])
+        if saved <= self.max_cutbacks:
+            return pos << (self.max_cutbacks - saved)
+        coarse = 1 << (saved - self.max_cutbacks)
+        if pos % coarse or s["level"] > self.max_cutbacks:
+            raise InputError(f"the checkpoint is in step {s['step'] + 1} at a sub-step of 1/{2 ** s['level']} "
+                             f"of a step, finer than max_cutbacks={self.max_cutbacks} allows; resume with "
+                             f"max_cutbacks >= {s['level']} (the run had {saved})")
+        return pos // coarse
 
     @staticmethod
     def _summary(rec):
@@ -586,7 +612,8 @@ class Solver:
                         f"load step {self.step + 1} of {self.steps} failed even after "
                         f"{self.max_cutbacks} cutbacks (sub-step 1/{self._unit} of a step) at "
                         f"λ = {self.pos / self._den:.6g}: {exc}. Use more --steps, a larger "
-                        "max_cutbacks, or check the point laws.",
+                        "max_cutbacks (a stopped run resumes with one: --resume --max-cutbacks N), "
+                        "or check the point laws.",
                         residual=exc.residual, state={"step": self.step + 1, "lam": self.pos / self._den},
                     ) from exc
                 log.warning("step %d: %s; cutting back to 1/%d of a step", self.step + 1, exc, 2 ** self.level)
@@ -653,7 +680,14 @@ class Solver:
             self._record()
             self._save_checkpoint()
         else:
-            self._restore(resume_from["solver"])
+            saved = resume_from.get("config", {})
+            self._restore(resume_from["solver"], saved)
+            changed = {k: [saved.get(k), self.config.get(k)] for k in RESUME_BUDGETS
+                       if saved.get(k) != self.config.get(k)}
+            if changed:
+                log.warning("resumed at step %d (λ = %.6g) with other budgets: %s", self.step, self.pos / self._den,
+                            ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changed.items()))
+                self.budget_changes.append({"step": self.step, "lam": self.pos / self._den, "changed": changed})
             states = resume_from.get("observers", {})
             for o in self.observers:
                 o.start(self, states.get(o.name))
