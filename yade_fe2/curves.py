@@ -196,3 +196,59 @@ def undrained_summary(curve, fit_strain=2.5e-4, liquefied_ratio=0.05):
         "final_q": float(q[-1]),
         "max_ev": float(np.max(np.abs(curve["ev"]))),
     }
+
+
+def cyclic_path(amplitude, cycles, steps_per_cycle):
+    """The ``ε_yy`` of the rows of a strain-controlled cyclic test: a triangular wave of
+    ``amplitude`` (> 0) starting in compression, 0 → -amplitude → +amplitude → 0 per cycle,
+    ``steps_per_cycle`` (a multiple of 4) equal steps per cycle; ``cycles * steps_per_cycle + 1``
+    values from 0."""
+    quarter = steps_per_cycle // 4
+    t = np.arange(cycles * steps_per_cycle + 1) % steps_per_cycle / quarter  # 0..4 within a cycle
+    wave = np.where(t <= 1, t, np.where(t <= 3, 2.0 - t, t - 4.0))
+    return -amplitude * wave
+
+
+def cyclic_summary(curve, steps_per_cycle, liquefied_ratio=0.05):
+    """Figures of a strain-controlled cyclic undrained (constant-volume) curve, rows on
+    :func:`cyclic_path` (its first ``steps_per_cycle + 1`` rows the first cycle, and so on).
+
+    With ``τ = (σxx - σyy)/2`` and ``γ = εxx - εyy`` (both positive in axial compression), the
+    work of a cycle per unit area is the area of its loop ``∮ τ dγ`` (at constant volume
+    ``σ:dε = τ dγ``). Per complete cycle: the amplitudes ``τ_a = (τmax - τmin)/2`` and ``γ_a``,
+    the secant shear modulus ``G = τ_a/γ_a``, the damping ratio ``D = ∮ τ dγ / (4π W)`` with
+    ``W = τ_a γ_a / 2``, and the pore pressure ratio ``r_u = 1 - p/p0`` at its end (for dry
+    grains, the pore pressure of the saturated soil with incompressible grains and water).
+    The cell is liquefied once ``p <= liquefied_ratio × p0`` (``r_u`` 0.95 by default).
+
+    Returns
+    -------
+    dict
+        ``initial_p``, ``cycles_done`` (complete cycles), ``cycles`` (per cycle: ``cycle``,
+        ``tau_amplitude`` [Pa], ``stress_ratio_amplitude`` (``τ_a/p0``, the cyclic stress ratio),
+        ``gamma_amplitude``, ``shear_modulus`` [Pa], ``damping_ratio``, ``p_end`` [Pa], ``ru_end``,
+        ``ru_max``), ``liquefied_row``, ``liquefied_cycle`` (the fractional cycle of the first
+        liquefied row, or None), ``max_ru``, ``final_p``, ``max_ev``.
+    """
+    p = curve["p"]
+    p0 = float(p[0])
+    tau = 0.5 * (curve["sxx"] - curve["syy"])
+    gamma = (curve["exx"] - curve["exx"][0]) - (curve["eyy"] - curve["eyy"][0])
+    m = int(steps_per_cycle)
+    rows = []
+    for c in range((len(p) - 1) // m):
+        sel = slice(c * m, (c + 1) * m + 1)
+        t, g = tau[sel], gamma[sel]
+        ta, ga = 0.5 * (t.max() - t.min()), 0.5 * (g.max() - g.min())
+        work = float(np.add.accumulate(0.5 * (t[1:] + t[:-1]) * np.diff(g))[-1])
+        rows.append({"cycle": c + 1, "tau_amplitude": float(ta), "stress_ratio_amplitude": float(ta / p0),
+                     "gamma_amplitude": float(ga), "shear_modulus": float(ta / ga) if ga > 0 else math.nan,
+                     "damping_ratio": work / (2.0 * math.pi * ta * ga) if ta * ga > 0 else math.nan,
+                     "p_end": float(p[(c + 1) * m]), "ru_end": float(1.0 - p[(c + 1) * m] / p0),
+                     "ru_max": float(1.0 - p[sel].min() / p0)})
+    liquefied = p <= liquefied_ratio * p0
+    first = int(np.argmax(liquefied)) if liquefied.any() else None
+    return {"initial_p": p0, "cycles_done": len(rows), "cycles": rows, "liquefied_row": first,
+            "liquefied_cycle": None if first is None else first / m,
+            "max_ru": float(1.0 - p.min() / p0), "final_p": float(p[-1]),
+            "max_ev": float(np.max(np.abs(curve["ev"])))}

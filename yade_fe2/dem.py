@@ -1,7 +1,9 @@
 """Reference element tests of a cell with YADE's dynamic DEM (Cundall–Strack), to compare with GEM.
 
 :func:`biaxial` runs a drained biaxial test of a periodic cell, :func:`undrained` an undrained
-(constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo). The drained
+(constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo), and
+:func:`cyclic` a strain-controlled cyclic undrained one (the same, ``L_yy`` reversed at the
+amplitude). The drained
 test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
 stress and ``σ_xy = 0`` by a servo on the symmetric velocity gradient of the cell (no cell
 rotation), ``ε_zz = 0``. The contact law is
@@ -44,7 +46,7 @@ import numpy as np
 from . import curves, structure
 from .errors import InputError
 
-__all__ = ["biaxial", "undrained", "record_strains", "affine_stiffness", "rate_from_inertial_number"]
+__all__ = ["biaxial", "undrained", "cyclic", "record_strains", "affine_stiffness", "rate_from_inertial_number"]
 
 
 #: Default servo time constant, in servo intervals.
@@ -97,12 +99,27 @@ def record_strains(axial_strain, n_records, fit_strain=2.5e-4):
     return np.concatenate([first, rest])
 
 
-def _validate(cell, axial_strain, lateral_stress, strain_rate, inertial_number, damping, n_records,
-              servo_interval, density):
-    if cell.n_grains == 0 or len(cell.contacts) == 0:
-        raise InputError("the cell has no contacts: pack it first (yade-fe2 pack)")
+def _mean_pressure(cell, pressure):
+    """``pressure`` checked, or the cell's mean stress if None (compression positive)."""
+    if pressure is None:
+        pressure = -0.5 * float(np.sum(structure.love_stress(cell)[:2])) if len(cell.contacts) else float("nan")
+        if not pressure > 0:
+            raise InputError("the cell is not in compression: give pressure explicitly")
+    if not (math.isfinite(pressure) and pressure > 0):
+        raise InputError(f"pressure must be a positive number [Pa] (compression positive), got {pressure!r}")
+    return float(pressure)
+
+
+def _validate_strain(axial_strain, n_records):
     if not (isinstance(axial_strain, (int, float)) and 0 < axial_strain <= 0.5):
         raise InputError(f"axial_strain must be in (0, 0.5], got {axial_strain!r}")
+    if not (isinstance(n_records, (int, np.integer)) and n_records >= 10):
+        raise InputError(f"n_records must be an integer >= 10, got {n_records!r}")
+
+
+def _validate(cell, lateral_stress, strain_rate, inertial_number, damping, servo_interval, density):
+    if cell.n_grains == 0 or len(cell.contacts) == 0:
+        raise InputError("the cell has no contacts: pack it first (yade-fe2 pack)")
     if lateral_stress is not None and not (math.isfinite(lateral_stress) and lateral_stress > 0):
         raise InputError(
             f"lateral_stress must be a positive number [Pa] (a compression, σ_xx = -lateral_stress), "
@@ -114,8 +131,6 @@ def _validate(cell, axial_strain, lateral_stress, strain_rate, inertial_number, 
         raise InputError(f"inertial_number must be in (0, 0.1] (quasi-static), got {inertial_number!r}")
     if not (0.0 <= damping < 1.0):
         raise InputError(f"damping must be in [0, 1), got {damping!r}")
-    if not (isinstance(n_records, (int, np.integer)) and n_records >= 10):
-        raise InputError(f"n_records must be an integer >= 10, got {n_records!r}")
     if not (isinstance(servo_interval, (int, np.integer)) and servo_interval >= 1):
         raise InputError(f"servo_interval must be a positive integer, got {servo_interval!r}")
     if not (math.isfinite(density) and density > 0):
@@ -175,10 +190,14 @@ def biaxial(cell, axial_strain=0.1, lateral_stress=None, strain_rate=None, *, in
         lateral_stress = -float(structure.love_stress(cell)[0]) if len(cell.contacts) else float("nan")
         if not lateral_stress > 0:
             raise InputError("the cell is not in compression (σ_xx >= 0): give lateral_stress explicitly")
-    return _element_test(cell, axial_strain, lateral_stress, strain_rate, False, inertial_number=inertial_number,
-                         damping=damping, n_records=n_records, out=out, density=density, dt=dt,
-                         servo_interval=servo_interval, servo_tau=servo_tau, consolidation_tol=consolidation_tol,
-                         max_unbalanced=max_unbalanced, fit_strain=fit_strain, progress=progress)
+    _validate_strain(axial_strain, n_records)
+    res = _element_test(cell, -record_strains(axial_strain, n_records, fit_strain), lateral_stress, strain_rate,
+                        False, inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,
+                        servo_interval=servo_interval, servo_tau=servo_tau, consolidation_tol=consolidation_tol,
+                        max_unbalanced=max_unbalanced, progress=progress)
+    res["summary"].update(curves.biaxial_summary(res["curve"], fit_strain=fit_strain),
+                          lateral_stress=float(lateral_stress), axial_strain=float(axial_strain))
+    return res
 
 
 def undrained(cell, axial_strain=0.1, pressure=None, strain_rate=None, *, inertial_number=1e-4,
@@ -200,27 +219,73 @@ def undrained(cell, axial_strain=0.1, pressure=None, strain_rate=None, *, inerti
         ``inertial_number``, ``pressure``, ``max_shear_stress`` (max ``|σxy|/p0``),
         ``n_grains``) and ``path``.
     """
-    if pressure is None:
-        pressure = -0.5 * float(np.sum(structure.love_stress(cell)[:2])) if len(cell.contacts) else float("nan")
-        if not pressure > 0:
-            raise InputError("the cell is not in compression: give pressure explicitly")
-    if not (math.isfinite(pressure) and pressure > 0):
-        raise InputError(f"pressure must be a positive number [Pa] (compression positive), got {pressure!r}")
-    return _element_test(cell, axial_strain, pressure, strain_rate, True, inertial_number=inertial_number,
-                         damping=damping, n_records=n_records, out=out, density=density, dt=dt,
-                         servo_interval=10, servo_tau=None, consolidation_tol=consolidation_tol,
-                         max_unbalanced=max_unbalanced, fit_strain=fit_strain, progress=progress)
+    pressure = _mean_pressure(cell, pressure)
+    _validate_strain(axial_strain, n_records)
+    res = _element_test(cell, -record_strains(axial_strain, n_records, fit_strain), pressure, strain_rate,
+                        True, inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,
+                        servo_interval=10, servo_tau=None, consolidation_tol=consolidation_tol,
+                        max_unbalanced=max_unbalanced, progress=progress)
+    res["summary"].update(curves.undrained_summary(res["curve"], fit_strain=fit_strain), pressure=float(pressure),
+                          axial_strain=float(axial_strain))
+    return res
 
 
-def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inertial_number, damping, n_records,
-                  out, density, dt, servo_interval, servo_tau, consolidation_tol, max_unbalanced, fit_strain,
-                  progress):
-    """The DEM loop of :func:`biaxial` (σ_xx and σ_xy held by the servo at ``-s3`` and 0) and of
-    :func:`undrained` (``constant_volume``: ``L_xx = -L_yy``, ``L_xy = 0``, no servo), after an
-    isotropic consolidation to ``s3``."""
+def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, strain_rate=None, *,
+           inertial_number=1e-4, damping=0.2, out=None, density=2650.0, dt=None, consolidation_tol=2e-3,
+           max_unbalanced=1e-2, stop_at_liquefaction=True, liquefied_ratio=0.05, progress=None):
+    """Strain-controlled cyclic undrained (constant-volume) biaxial test of ``cell`` with YADE's
+    dynamic DEM, the counterpart of :func:`yade_fe2.elementtests.cyclic`: after an isotropic
+    consolidation to ``pressure`` (default: the cell's mean stress), ``ε_yy`` follows the
+    triangular wave of :func:`yade_fe2.curves.cyclic_path` (compression first) at a constant
+    engineering rate, reversed at ±``amplitude``, with the velocity gradient ``diag(-L_yy, L_yy)``
+    (the area held, ``γ_xy = 0``). A row is written at each of the ``points_per_cycle`` (a
+    multiple of 4) points of a cycle, so that the curve overlays GEM's of as many steps per cycle;
+    the test stops at the first row with ``p <= liquefied_ratio × p0`` unless
+    ``stop_at_liquefaction`` is False.
+
+    Other parameters as :func:`biaxial`.
+
+    Returns
+    -------
+    dict
+        ``curve``, ``summary`` (the figures of :func:`yade_fe2.curves.cyclic_summary` plus
+        ``wall_time``, ``record_time``, ``dem_steps``, ``dt``, ``strain_rate``,
+        ``inertial_number``, ``pressure``, ``amplitude``, ``max_shear_stress``, ``n_grains``) and
+        ``path``.
+    """
+    if not (isinstance(amplitude, (int, float)) and 0 < amplitude <= 0.05):
+        raise InputError(f"amplitude (of the axial strain) must be in (0, 0.05], got {amplitude!r}")
+    for name, v in (("cycles", cycles), ("points_per_cycle", points_per_cycle)):
+        if not (isinstance(v, (int, np.integer)) and v >= 1):
+            raise InputError(f"{name} must be an integer >= 1, got {v!r}")
+    if points_per_cycle % 4:
+        raise InputError(f"points_per_cycle must be a multiple of 4, got {points_per_cycle!r}")
+    if not (0 < liquefied_ratio < 1):
+        raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
+    pressure = _mean_pressure(cell, pressure)
+    res = _element_test(cell, curves.cyclic_path(amplitude, cycles, points_per_cycle), pressure, strain_rate, True,
+                        inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,
+                        servo_interval=10, servo_tau=None, consolidation_tol=consolidation_tol,
+                        max_unbalanced=max_unbalanced, progress=progress,
+                        stop_ratio=liquefied_ratio if stop_at_liquefaction else None)
+    c = res["curve"]
+    res["summary"].update(curves.cyclic_summary(c, points_per_cycle, liquefied_ratio), pressure=float(pressure),
+                          amplitude=float(amplitude), cycles_asked=int(cycles), steps_per_cycle=int(points_per_cycle),
+                          stopped_at_liquefaction=bool(stop_at_liquefaction and c["p"][-1] <= liquefied_ratio * c["p"][0]))
+    return res
+
+
+def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_number, damping, out, density, dt,
+                  servo_interval, servo_tau, consolidation_tol, max_unbalanced, progress, stop_ratio=None):
+    """The DEM loop of :func:`biaxial` (σ_xx and σ_xy held by the servo at ``-s3`` and 0), of
+    :func:`undrained` and :func:`cyclic` (``constant_volume``: ``L_xx = -L_yy``, ``L_xy = 0``, no
+    servo), after an isotropic consolidation to ``s3``: ``ε_yy`` is driven at the constant
+    engineering rate ``strain_rate`` through the row ``targets`` (from 0, reversing where they
+    turn), a row written at each. With ``stop_ratio`` the test ends at the first row with
+    ``p <= stop_ratio × p0``, p0 the first row's. The caller adds its test's figures to the summary."""
     from . import packing, yadeio
 
-    _validate(cell, axial_strain, s3, strain_rate, inertial_number, damping, n_records, servo_interval, density)
+    _validate(cell, s3, strain_rate, inertial_number, damping, servo_interval, density)
     s3 = float(s3)
     if strain_rate is None:
         strain_rate = rate_from_inertial_number(cell, inertial_number, s3, density)
@@ -243,7 +308,9 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
     ramp_time = RAMP * servo_tau
     F0 = np.array([[O.cell.trsf[0, 0], O.cell.trsf[0, 1]], [O.cell.trsf[1, 0], O.cell.trsf[1, 1]]])
     F0inv = np.linalg.inv(F0)
-    targets = record_strains(axial_strain, n_records, fit_strain)
+    targets = np.asarray(targets, float)
+    # the direction of ε_yy towards each row (row 0, at the start, is reached at once)
+    heading = np.sign(np.diff(targets, prepend=targets[0] + 1.0))
     writer = curves.CurveWriter(out) if out else None
     rows = []
     target = np.array([-s3, 0.0])  # σxx, σxy
@@ -262,7 +329,7 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
         while True:
             F = deformation()
             eyy = F[1, 1] - 1.0
-            if -eyy >= targets[k] - 1e-12:
+            if heading[k] * (targets[k] - eyy) <= 1e-12:
                 t_row = time.perf_counter()
                 snap = yadeio.cell_from_scene(material=cell.material)
                 stress = structure.love_stress(snap)
@@ -288,10 +355,10 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
                     a = np.maximum(affine_stiffness(snap)[[0, 2]] / s3, 1e-3)
                 record_time += time.perf_counter() - t_row
                 k += 1
-                if k == len(targets):
+                if k == len(targets) or (stop_ratio is not None and row["p"] <= stop_ratio * rows[0]["p"]):
                     break
             # steps to the next record (never past it), at most servo_interval
-            dstrain = targets[k] - (-eyy)
+            dstrain = heading[k] * (targets[k] - eyy)
             ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
             n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
             if not constant_volume:  # the servo on σxx, σxy
@@ -300,7 +367,7 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
                     rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * (n * dt)
                 e_prev = e
             ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
-            lyy = -ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
+            lyy = heading[k] * ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
             exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
             O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, lyy, 0, 0, 0, 0)
             yadeio.run_steps(n)
@@ -318,13 +385,10 @@ def _element_test(cell, axial_strain, s3, strain_rate, constant_volume, *, inert
         "strain_rate": float(strain_rate),
         "inertial_number": float(inertial_number),
         "n_grains": int(cell.n_grains),
-        "axial_strain": float(axial_strain),
     }
     if constant_volume:
-        summary.update(curves.undrained_summary(curve, fit_strain=fit_strain), pressure=s3,
-                       max_shear_stress=float(np.max(np.abs(curve["sxy"])) / s3))
+        summary["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / s3)
     else:
-        summary.update(curves.biaxial_summary(curve, fit_strain=fit_strain), lateral_stress=s3,
-                       max_lateral_error=float(np.max(np.abs(curve["sxx"] + s3)) / s3),
+        summary.update(max_lateral_error=float(np.max(np.abs(curve["sxx"] + s3)) / s3),
                        max_shear_error=float(np.max(np.abs(curve["sxy"])) / s3), servo_tau=float(servo_tau))
     return {"curve": curve, "summary": summary, "path": out}

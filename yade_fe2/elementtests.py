@@ -8,6 +8,8 @@
 - :func:`undrained`: undrained (constant-volume) biaxial compression, ``ε_yy`` driven
   compressive with the cell's area held and ``γ_xy = 0``, from the isotropic state p0: the
   effective stress path of an undrained test (dry grains; incompressible grains and water).
+- :func:`cyclic`: the same constant-volume control with ``ε_yy`` cycled (strain-controlled cyclic
+  undrained test): shear modulus, damping and pore pressure cycle by cycle, cyclic liquefaction.
 
 Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
 :func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
@@ -63,7 +65,8 @@ from .errors import ConvergenceError, InputError
 from .gem import GemCell, SolverOptions
 from .localization import ellipticity
 
-__all__ = ["biaxial", "undrained", "consolidate", "shear", "strain_schedule", "drained_tangent",
+__all__ = ["biaxial", "undrained", "cyclic", "consolidate", "shear", "strain_schedule", "drained_tangent",
+           "plot_undrained", "plot_cyclic", "write_cycles", "CYCLE_COLUMNS",
            "CHECKPOINT_VERSION"]
 
 #: Version of the checkpoint layout; a checkpoint of another version is refused.
@@ -341,7 +344,7 @@ class _Test:
         saved_k, saved_at = st["k"], time.perf_counter()
         settled = True  # gem and st are the same committed step (a checkpoint may be written)
         try:
-            while st["k"] < self.steps:
+            while st["k"] < self.steps and not st["done"]:
                 k = st["k"] + 1
                 de, mask, target = self.control(k, st)
                 t0 = time.perf_counter()
@@ -585,9 +588,10 @@ def biaxial(cell, axial_strain=0.1, steps=100, lateral_stress=None, options=None
 
 
 # -- undrained (constant-volume) biaxial ------------------------------------------------------------
-class _Undrained(_Compression):
-    name = "undrained"
-    pressure_key = "pressure"
+class _ConstantVolume:
+    """What the constant-volume tests (:class:`_Undrained`, :class:`_Cyclic`) share: ``p0``
+    defaults to the cell's mean stress, the initial figure is the exact tangent's shear
+    modulus, and a step of ``Δε_yy`` holds the cell's area exactly with ``γ_xy = 0``."""
 
     def default_pressure(self, cell):
         p = -0.5 * float(np.sum(structure.love_stress(cell)[:2]))
@@ -600,10 +604,18 @@ class _Undrained(_Compression):
         ds = C @ np.array([1.0, -1.0, 0.0])  # unit pure shear, εxx - εyy = 2
         return {"shear_modulus_tangent": float((ds[0] - ds[1]) / 4.0), "initial_tangent": C.tolist()}
 
-    def control(self, k, st):
-        deyy = -(self.schedule[k] - self.schedule[k - 1])
-        # the cell's area scales by (1 + dexx)(1 + deyy) in a step: held exactly
+    @staticmethod
+    def constant_volume(deyy):
+        """The strain-driven step of ``deyy``: the area scales by ``(1 + Δε_xx)(1 + Δε_yy) = 1``."""
         return np.array([-deyy / (1.0 + deyy), deyy, 0.0]), (False, False, False), None
+
+
+class _Undrained(_ConstantVolume, _Compression):
+    name = "undrained"
+    pressure_key = "pressure"
+
+    def control(self, k, st):
+        return self.constant_volume(-(self.schedule[k] - self.schedule[k - 1]))
 
     def describe(self, k):
         return (f"axial strain {100 * self.schedule[k - 1]:.4g} % -> {100 * self.schedule[k]:.4g} % at constant "
@@ -683,6 +695,156 @@ def undrained(cell, axial_strain=0.1, steps=100, pressure=None, options=None, ou
     """
     return _Undrained(cell, axial_strain, steps, pressure, options, out, progress, resume, initial_steps,
                       fit_strain).run()
+
+
+# -- cyclic undrained (constant-volume) ------------------------------------------------------------
+class _Cyclic(_ConstantVolume, _Test):
+    name = "cyclic"
+
+    def __init__(self, cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
+                 stop_at_liquefaction, liquefied_ratio):
+        _check_cell(cell)
+        if isinstance(amplitude, bool) or not isinstance(amplitude, (int, float, np.floating)) or not (
+                math.isfinite(amplitude) and 0 < amplitude <= 0.05):
+            raise InputError(f"amplitude (of the axial strain) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
+        _check_steps(cycles, "cycles")
+        _check_steps(steps_per_cycle, "steps_per_cycle")
+        if steps_per_cycle % 4:
+            raise InputError(f"steps_per_cycle must be a multiple of 4 (a quarter cycle from 0 to the amplitude), "
+                             f"got {steps_per_cycle!r}")
+        if not (0 < liquefied_ratio < 1):
+            raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
+        _check_positive("pressure", pressure)
+        self.p = float(self.default_pressure(cell) if pressure is None else pressure)
+        self.amplitude, self.cycles, self.per = float(amplitude), int(cycles), int(steps_per_cycle)
+        self.steps = self.cycles * self.per
+        self.stop, self.liquefied_ratio = bool(stop_at_liquefaction), float(liquefied_ratio)
+        self.path = curves.cyclic_path(self.amplitude, self.cycles, self.per)
+        super().__init__(cell, options, out, progress, resume,
+                         {"amplitude": self.amplitude, "cycles": self.cycles, "steps_per_cycle": self.per,
+                          "pressure": self.p, "stop_at_liquefaction": self.stop,
+                          "liquefied_ratio": self.liquefied_ratio})
+        if self.files:
+            self.files["cycles_csv"] = os.path.join(out, "gem_cyclic_cycles.csv")
+
+    def prepare(self, gem):
+        return _consolidation(gem, [-self.p, -self.p, 0.0], None, "cyclic test")
+
+    def control(self, k, st):
+        return self.constant_volume(self.path[k] - self.path[k - 1])
+
+    def describe(self, k):
+        return (f"cycle {(k - 1) // self.per + 1}, axial strain {100 * self.path[k - 1]:+.4g} % -> "
+                f"{100 * self.path[k]:+.4g} % at constant volume, p0 = {self.p:.6g} Pa")
+
+    def after_step(self, k, result, st):
+        if self.stop and st["rows"][-1]["p"] <= self.liquefied_ratio * st["rows"][0]["p"]:
+            st["done"] = True
+
+    def summarize(self, curve, st):
+        s = curves.cyclic_summary(curve, self.per, self.liquefied_ratio)
+        s.update({"pressure": self.p, "amplitude": self.amplitude, "cycles_asked": self.cycles,
+                  "steps_per_cycle": self.per, "stopped_at_liquefaction": bool(st.get("done")),
+                  "max_shear_stress": float(np.max(np.abs(curve["sxy"])) / self.p)})
+        return s
+
+    def plot(self, curve, path):
+        plot_cyclic(curve, self.per, path, f"GEM cyclic undrained, {self.cell.n_grains} grains, "
+                                           f"p0 = {self.p / 1e6:.4g} MPa, ±{100 * self.amplitude:.3g} %")
+
+    def _finish(self, gem, st, resumed, error):
+        out = super()._finish(gem, st, resumed, error)
+        if self.files and out["summary"].get("cycles"):
+            write_cycles(out["summary"]["cycles"], self.files["cycles_csv"])
+        return out
+
+
+#: Columns of a cyclic test's per-cycle CSV (:func:`yade_fe2.curves.cyclic_summary`).
+CYCLE_COLUMNS = ("cycle", "tau_amplitude", "stress_ratio_amplitude", "gamma_amplitude", "shear_modulus",
+                 "damping_ratio", "p_end", "ru_end", "ru_max")
+
+
+def write_cycles(rows, path):
+    """The per-cycle figures of a cyclic test (GEM's or DEM's: ``summary["cycles"]``) as CSV of
+    :data:`CYCLE_COLUMNS`, written atomically."""
+    import csv
+
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CYCLE_COLUMNS)
+        for r in rows:
+            w.writerow([r["cycle"]] + [repr(float(r[n])) for n in CYCLE_COLUMNS[1:]])
+    os.replace(tmp, path)
+
+
+def plot_cyclic(curve, steps_per_cycle, path, title):
+    """PNG of a cyclic undrained curve (GEM's or DEM's): the loops τ–γ, the effective stress path
+    τ–p, and the pore pressure ratio r_u = 1 - p/p0 against the cycles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tau = 0.5 * (curve["sxx"] - curve["syy"]) / 1e3
+    gamma = 100.0 * ((curve["exx"] - curve["exx"][0]) - (curve["eyy"] - curve["eyy"][0]))
+    p = curve["p"]
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 4.2))
+    a1.plot(gamma, tau, "-", lw=0.9)
+    a1.set_xlabel("shear strain γ = εxx - εyy [%]")
+    a1.set_ylabel("shear stress τ = (σxx - σyy)/2 [kPa]")
+    a2.plot(p / 1e3, tau, "-", lw=0.9, color="C1")
+    a2.set_xlabel("mean effective stress p [kPa]")
+    a2.set_ylabel("τ [kPa]")
+    a2.set_xlim(left=0.0)
+    a3.plot(np.arange(len(p)) / steps_per_cycle, 1.0 - p / p[0], "-", lw=0.9, color="C2")
+    a3.set_xlabel("cycles")
+    a3.set_ylabel("pore pressure ratio r_u = 1 - p/p0")
+    a3.set_ylim(top=1.0)
+    for a in (a1, a2, a3):
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, options=None, out=None,
+           progress=None, resume=False, *, stop_at_liquefaction=True, liquefied_ratio=0.05):
+    """Strain-controlled cyclic undrained (constant-volume) biaxial test of ``cell`` by GEM.
+
+    The cell is first consolidated isotropically to ``σ = (-p0, -p0, 0)`` (not part of the
+    curve); then ``ε_yy`` follows a triangular wave of ``amplitude``, compression first
+    (0 → -a → +a → 0, :func:`yade_fe2.curves.cyclic_path`), in ``steps_per_cycle`` equal steps
+    per cycle, with the cell's area held exactly (as :func:`undrained`) and ``γ_xy = 0``. Every
+    step ends in static equilibrium. A contractive cell loses mean stress cycle after cycle
+    (cyclic liquefaction); the test stops at the first row with ``p <= liquefied_ratio × p0``
+    unless ``stop_at_liquefaction`` is False.
+
+    Parameters
+    ----------
+    cell, options, out, progress, resume :
+        As :func:`biaxial` (the files are ``gem_cyclic.*``, and ``gem_cyclic_cycles.csv``: one
+        row per complete cycle, :data:`CYCLE_COLUMNS`).
+    amplitude : float
+        Axial strain amplitude, in (0, 0.05].
+    cycles : int
+        Number of cycles.
+    steps_per_cycle : int
+        GEM steps per cycle, a multiple of 4.
+    pressure : float, optional
+        p0 [Pa], compression positive; default the cell's mean stress.
+
+    Returns
+    -------
+    dict
+        As :func:`biaxial`; the summary has the figures of :func:`yade_fe2.curves.cyclic_summary`
+        (per cycle: shear stress amplitude, cyclic stress ratio, secant shear modulus, damping
+        ratio, pore pressure ratio; the cycle of liquefaction), plus ``shear_modulus_tangent``
+        (the exact initial tangent's, the small-strain G_max) and ``stopped_at_liquefaction``.
+    """
+    return _Cyclic(cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
+                   stop_at_liquefaction, liquefied_ratio).run()
 
 
 # -- consolidation ----------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ Examples::
     yade-fe2 cell consolidate --cell cell.npz --pressure 3e5 --save-cell cell300.npz
     yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
     yade-fe2 cell undrained --cell cell.npz --axial-strain 0.05 --steps 50 --pressure 2e5
+    yade-fe2 cell cyclic --cell cell.npz --amplitude 1e-3 --cycles 10 --steps-per-cycle 40
     yade-fe2 cell micro out/cells/point_00007_step_0009.npz out/cells/point_00007_step_0010.npz --out micro.png
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
@@ -20,13 +21,15 @@ import sys
 
 from ..cli import add_json_flag
 from ..errors import InputError
+from .dem import cyclic_options
 
 
-def _common(p, steps_default):
+def _common(p, steps_default, steps=True):
     p.add_argument("--cell", required=True, help="cell file (.npz, from yade-fe2 pack)")
-    p.add_argument("--steps", type=int, default=steps_default,
-                   help="number of GEM steps" + (f" (default {steps_default})" if steps_default else
-                                                 " (default: one per 25 %% change of pressure)"))
+    if steps:
+        p.add_argument("--steps", type=int, default=steps_default,
+                       help="number of GEM steps" + (f" (default {steps_default})" if steps_default else
+                                                     " (default: one per 25 %% change of pressure)"))
     p.add_argument("--tol", type=float, default=1e-8, help="equilibrium tolerance of GEM (default 1e-8)")
     p.add_argument("--max-cuts", type=int, default=None,
                    help="halvings of a failing step before giving up (default: the solver's, 8)")
@@ -37,7 +40,7 @@ def _common(p, steps_default):
 
 
 def add_parser(sub):
-    p = sub.add_parser("cell", help="element tests of a cell by GEM (biaxial, undrained, consolidate, shear)",
+    p = sub.add_parser("cell", help="element tests of a cell by GEM (biaxial, undrained, cyclic, consolidate, shear)",
                        description="Element tests of a periodic cell solved to static equilibrium by GEM.")
     csub = p.add_subparsers(dest="cell_command", required=True, metavar="TEST")
     b = csub.add_parser("biaxial", help="drained biaxial test: σxx held, εyy driven compressive, σxy = 0",
@@ -57,6 +60,16 @@ def add_parser(sub):
     u.add_argument("--pressure", type=float, default=None, metavar="PA",
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
     u.set_defaults(run=run_undrained)
+    y = csub.add_parser("cyclic", help="cyclic undrained (constant-volume) biaxial test: εyy cycled, area held",
+                        description="Strain-controlled cyclic undrained biaxial test by GEM: isotropic consolidation "
+                        "to p0, then εyy cycled 0 -> -a -> +a -> 0 with the cell's area held and γxy = 0, every step "
+                        "in static equilibrium; shear modulus, damping and pore pressure ratio cycle by cycle "
+                        "(gem_cyclic_cycles.csv), cyclic liquefaction.")
+    _common(y, None, steps=False)
+    cyclic_options(y, "--steps-per-cycle", "GEM steps per cycle")
+    y.add_argument("--pressure", type=float, default=None, metavar="PA",
+                   help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
+    y.set_defaults(run=run_cyclic)
     c = csub.add_parser("consolidate", help="isotropic consolidation to a pressure (stress-controlled)",
                         description="Isotropic consolidation of a cell by GEM to σ = (-p, -p, 0).")
     _common(c, None)
@@ -91,7 +104,7 @@ def _setup(args):
         v = getattr(args, name, None)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(f"--{name.replace('_', '-')} must be a positive stress [Pa] (compression positive), got {v!r}")
-    if args.steps is not None and args.steps < 1:
+    if getattr(args, "steps", None) is not None and args.steps < 1:
         raise InputError(f"--steps must be a positive integer, got {args.steps}")
     if not (0 < args.tol < 1):
         raise InputError(f"--tol must be in (0, 1), got {args.tol!r}")
@@ -168,6 +181,23 @@ def run_undrained(args):
               "steps: " + _solver_work(s))
         print(f"  {undrained_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
               f"-> {res['files']['csv']}")
+    return _report(s, res["files"])
+
+
+def run_cyclic(args):
+    from .. import elementtests
+    from .dem import cyclic_line
+
+    cell, options = _setup(args)
+    res = elementtests.cyclic(cell, args.amplitude, args.cycles, args.steps_per_cycle, args.pressure, options,
+                              args.out, _progress(args, "gem cyclic"), args.resume,
+                              stop_at_liquefaction=not args.no_stop)
+    s = res["summary"]
+    if not args.json:
+        print(f"GEM cyclic undrained of {s['n_grains']} grains, ±{args.amplitude:g} axial strain, "
+              f"{args.steps_per_cycle} steps per cycle: " + _solver_work(s))
+        print(f"  {cyclic_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
+              f"-> {res['files']['csv']}, {res['files']['cycles_csv']}")
     return _report(s, res["files"])
 
 

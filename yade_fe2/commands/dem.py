@@ -1,11 +1,13 @@
-"""``yade-fe2 dem biaxial`` and ``yade-fe2 dem undrained``: drained and undrained (constant-volume)
-biaxial tests of a cell with YADE's dynamic DEM (the reference curves of GEM's ``yade-fe2 cell``).
+"""``yade-fe2 dem biaxial``, ``yade-fe2 dem undrained`` and ``yade-fe2 dem cyclic``: drained,
+undrained (constant-volume) and cyclic undrained biaxial tests of a cell with YADE's dynamic DEM
+(the reference curves of GEM's ``yade-fe2 cell``).
 
 Example: ``yade-fe2 dem biaxial --cell cell.npz --axial-strain 0.10 --records 100 --out dem --json``
 writes ``dem/dem_biaxial.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`),
 ``dem/dem_biaxial.png`` (stress ratio and volumetric strain against axial strain) and
 ``dem/dem_biaxial.json`` (the summary also printed with ``--json``); ``dem undrained`` writes
-``dem_undrained.*`` (the PNG: q against axial strain, and the stress path q against p).
+``dem_undrained.*`` (the PNG: q against axial strain, and the stress path q against p);
+``dem cyclic`` writes ``dem_cyclic.*`` and ``dem_cyclic_cycles.csv`` (one row per cycle).
 """
 import json
 import os
@@ -24,6 +26,7 @@ def add_parser(sub):
         "stress and σxy at 0 by a servo on the cell, εyy driven compressive at a quasi-static rate.",
     )
     _common(b)
+    _monotonic(b)
     b.add_argument("--lateral-stress", type=float, default=None, metavar="PA",
                    help="confining stress σ3 [Pa], compression positive (default: the cell's -σxx)")
     b.set_defaults(run=run_biaxial)
@@ -34,15 +37,23 @@ def add_parser(sub):
         "gradient diag(-Lyy, Lyy) (area held, γxy = 0).",
     )
     _common(u)
-    u.add_argument("--pressure", type=float, default=None, metavar="PA",
-                   help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
+    _monotonic(u)
+    _pressure(u)
     u.set_defaults(run=run_undrained)
+    c = dsub.add_parser(
+        "cyclic", help="cyclic undrained (constant-volume) biaxial test: εyy cycled, area held",
+        description="Strain-controlled cyclic undrained biaxial test of a cell with YADE's dynamic DEM: "
+        "isotropic consolidation to p0, then εyy cycled 0 -> -a -> +a -> 0 at a constant rate with the area "
+        "held and γxy = 0; shear modulus, damping and pore pressure ratio cycle by cycle.",
+    )
+    _common(c)
+    cyclic_options(c, "--points-per-cycle", "rows of the curve per cycle")
+    _pressure(c)
+    c.set_defaults(run=run_cyclic)
 
 
 def _common(p):
     p.add_argument("--cell", required=True, help="cell file (.npz, from yade-fe2 pack)")
-    p.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
-    p.add_argument("--records", type=int, default=100, help="rows of the curve, dense at small strain (default 100)")
     p.add_argument("--strain-rate", type=float, default=None, metavar="R",
                    help="axial strain rate [1/s] (default: from --inertial-number)")
     p.add_argument("--inertial-number", type=float, default=1e-4,
@@ -50,6 +61,26 @@ def _common(p):
     p.add_argument("--damping", type=float, default=0.2, help="Cundall's local damping (default 0.2)")
     p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
     add_json_flag(p)
+
+
+def _monotonic(p):
+    p.add_argument("--axial-strain", type=float, default=0.10, help="final axial strain -εyy (default 0.10)")
+    p.add_argument("--records", type=int, default=100, help="rows of the curve, dense at small strain (default 100)")
+
+
+def _pressure(p):
+    p.add_argument("--pressure", type=float, default=None, metavar="PA",
+                   help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
+
+
+def cyclic_options(p, per, per_help):
+    """The options of a cyclic test (GEM's ``cell cyclic``, DEM's ``dem cyclic``); ``per`` names
+    the points per cycle (``--steps-per-cycle``, ``--points-per-cycle``)."""
+    p.add_argument("--amplitude", type=float, default=1e-3, help="axial strain amplitude (default 1e-3)")
+    p.add_argument("--cycles", type=int, default=10, help="number of cycles (default 10)")
+    p.add_argument(per, type=int, default=40, help=f"{per_help}, a multiple of 4 (default 40)")
+    p.add_argument("--no-stop", action="store_true",
+                   help="go on after liquefaction (p <= 5 %% of p0), which otherwise ends the test")
 
 
 def plot_biaxial(curve, path, title=""):
@@ -126,6 +157,39 @@ def run_undrained(args):
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print("  " + undrained_line(s) + f"  -> {csv}, {png}")
     return _finish(args, s, csv, png, path)
+
+
+def run_cyclic(args):
+    from .. import dem
+    from ..elementtests import plot_cyclic, write_cycles
+
+    cell, csv, png, path = _prepare(args, "cyclic")
+    res = dem.cyclic(cell, amplitude=args.amplitude, cycles=args.cycles, points_per_cycle=args.points_per_cycle,
+                     pressure=args.pressure, strain_rate=args.strain_rate, inertial_number=args.inertial_number,
+                     damping=args.damping, stop_at_liquefaction=not args.no_stop, out=csv)
+    s = res["summary"]
+    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
+    write_cycles(s["cycles"], cycles_csv)
+    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM cyclic undrained, {cell.n_grains} grains, "
+                f"p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %")
+    if not args.json:
+        print(f"DEM cyclic undrained of {cell.n_grains} grains, ±{args.amplitude:g} axial strain: "
+              f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
+        print("  " + cyclic_line(s) + f"  -> {csv}, {cycles_csv}, {png}")
+    return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
+
+
+def cyclic_line(s):
+    """One line of a cyclic summary's figures (GEM's or DEM's)."""
+    c = s["cycles"]
+    if not c:
+        return "no complete cycle"
+    liq = s["liquefied_cycle"]
+    return (f"{s['cycles_done']} cycles: G = {c[0]['shear_modulus'] / 1e6:.4g} -> {c[-1]['shear_modulus'] / 1e6:.4g} MPa, "
+            f"damping {100 * c[0]['damping_ratio']:.3g} -> {100 * c[-1]['damping_ratio']:.3g} %, "
+            f"cyclic stress ratio {c[0]['stress_ratio_amplitude']:.3g} -> {c[-1]['stress_ratio_amplitude']:.3g}, "
+            f"r_u {c[0]['ru_end']:.3g} -> {c[-1]['ru_end']:.3g}"
+            + (f"; liquefied (p <= 5 % of p0) in cycle {liq:.2f}" if liq is not None else ""))
 
 
 def undrained_line(s):
