@@ -350,37 +350,58 @@ def fe2_biaxial_run(out, factory, **kw):
     return fe2_case_run(out, factory, run_biaxial, **kw)
 
 
-def fe2_case_run(out, factory, run, **kw):
+def fe2_case_run(out, factory, run, retry=None, **kw):
     """One resumable run of a ready FE² case (``run(out, factory=factory, **kw)``: ``run_biaxial``,
     ``run_footing``). A run that stops with ``ConvergenceError`` stays stopped: the error is
-    kept in ``out/failed.json`` and its converged rows are used. The GEM build that made each
-    stretch of steps is appended to ``out/builds.json`` (see :func:`fe2_builds`). Returns
-    ``(curve, failure)``."""
+    kept in ``out/failed.json`` and its converged rows are used; unless ``retry`` gives budgets
+    of the macro solver (``{"max_cutbacks": 8, ...}``, of
+    :data:`yade_fe2.fe2.solver.RESUME_BUDGETS`) it has not been retried with: then it resumes
+    with them from its last checkpoint. Each retry is kept in ``out/retries.json`` (see
+    :func:`fe2_retries`) and a retried run goes on with the last one's budgets. The GEM build
+    that made each stretch of steps is appended to ``out/builds.json`` (see :func:`fe2_builds`).
+    Returns ``(curve, failure)``."""
     from yade_fe2.curves import read_curve
     from yade_fe2.errors import ConvergenceError
 
     failed = os.path.join(out, "failed.json")
+    retries_path = os.path.join(out, "retries.json")
+    stopped = read_json(failed)
+    retries = read_json(retries_path, [])
+    if stopped is not None and retry and dict(retry) not in [r["budgets"] for r in retries]:
+        retries.append({"budgets": dict(retry), "failure_before": stopped["failure"],
+                        "step_before": _curve_steps(out), "date": time.strftime("%Y-%m-%d %H:%M %Z")})
+        write_json_atomic(retries, retries_path)
+        os.remove(failed)
+        stopped = None
+    if retries:
+        kw = dict(kw, **retries[-1]["budgets"])
+    if stopped is not None:
+        return read_curve(os.path.join(out, "curve.csv")), stopped["failure"]
     failure = None
-    if os.path.exists(failed):
-        with open(failed) as f:
-            failure = json.load(f)["failure"]
-    else:
-        first = _curve_steps(out)
-        try:
-            run(out, factory=factory, resume=True,
-                progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
-        except ConvergenceError as exc:
-            failure = str(exc)
-            log(f"  stopped: {failure}")
-            write_json({"failure": failure}, failed)
-        finally:
-            last = _curve_steps(out)
-            if last > first:
-                builds = read_json(os.path.join(out, "builds.json"), [])
-                builds.append({"build": solver_key(), "macro": macro_key(), "steps": [max(first, 0), last],
-                               "date": time.strftime("%Y-%m-%d %H:%M %Z")})
-                write_json_atomic(builds, os.path.join(out, "builds.json"))
+    first = _curve_steps(out)
+    try:
+        run(out, factory=factory, resume=True,
+            progress=lambda k, n, rec: log(f"  step {k}/{n}: {rec['iterations']} Newton iterations"), **kw)
+    except ConvergenceError as exc:
+        failure = str(exc)
+        log(f"  stopped: {failure}")
+        write_json({"failure": failure}, failed)
+    finally:
+        last = _curve_steps(out)
+        if last > first:
+            builds = read_json(os.path.join(out, "builds.json"), [])
+            builds.append({"build": solver_key(), "macro": macro_key(), "steps": [max(first, 0), last],
+                           "date": time.strftime("%Y-%m-%d %H:%M %Z")})
+            write_json_atomic(builds, os.path.join(out, "builds.json"))
     return read_curve(os.path.join(out, "curve.csv")), failure
+
+
+def fe2_retries(out):
+    """The retries of the stopped FE² run in ``out`` with other budgets (:func:`fe2_case_run`), as
+    text: ``"stopped in step 37; resumed with max_cutbacks=8, last_follow_iter=200"``, or ''."""
+    retries = read_json(os.path.join(out, "retries.json"), [])
+    return "; ".join(f"stopped after step {r['step_before']}, resumed with "
+                     + ", ".join(f"{k}={v}" for k, v in r["budgets"].items()) for r in retries)
 
 
 def fe2_builds(out):

@@ -5,7 +5,8 @@ of the problem by symmetry; :mod:`yade_fe2.fe2.footing`) under a surcharge p0 = 
 50-grain GEM cell (seed 1, packed at p0: the mesh study's cell) at every Gauss point, to a
 settlement s/B = 0.5 in 50 steps, on the Q4 meshes 6×4, 12×8 and 24×16 (the last about an hour
 on two workers; ``--quick``: 3×2, s/B = 0.05 in 5 steps, 30-grain cells). Resumable; a run that
-stops keeps its converged steps and is reported.
+stops keeps its converged steps, is resumed once with the larger budgets :data:`RETRY` (the
+table says so), and if it stops again is reported.
 
 The reference is Prandtl's ``N_q = exp(π tan φ) tan²(45° + φ/2)``, the bearing capacity ``q_u/p0``
 of a weightless rigid-plastic Mohr–Coulomb layer under a surcharge, for two friction angles of
@@ -33,6 +34,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 
 SETTLEMENT_POINTS = (0.05, 0.1, 0.2, 0.3, 0.5)
+#: budgets of the macro solver a stopped run is resumed with once (``--no-retry``: none); the
+#: defaults are 6 cut-backs and 60 iterations while the cells follow at the smallest sub-step
+RETRY = {"max_cutbacks": 8, "last_follow_iter": 200}
 
 
 def main(argv=None):
@@ -43,6 +47,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="default 50")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
+    ap.add_argument("--no-retry", action="store_true",
+                    help="leave stopped runs stopped (default: resume each once with " +
+                    ", ".join(f"{k}={v}" for k, v in RETRY.items()) + ")")
     args = ap.parse_args(argv)
     q = args.quick
     meshes = (args.meshes or ("3x2" if q else "6x4,12x8,24x16")).split(",")
@@ -78,7 +85,8 @@ def main(argv=None):
     for mesh in meshes:
         out = os.path.join(work, mesh)
         C.log(f"FE² footing on {mesh} Q4, {grains}-grain cells, s/B = {settlement:g} in {steps} steps")
-        curve, failure = C.fe2_case_run(out, factory, run_footing, surcharge=p0, settlement=settlement,
+        curve, failure = C.fe2_case_run(out, factory, run_footing, retry=None if args.no_retry else RETRY,
+                                        surcharge=p0, settlement=settlement,
                                         steps=steps, mesh=mesh, mode="processes" if args.workers > 1 else "serial",
                                         workers=args.workers, save_cells="none", vtk=False)
         runs[mesh] = {"curve": curve, "failure": failure, "out": out}
@@ -133,6 +141,7 @@ def main(argv=None):
              f"{C.runs_time_text([r['wall_time'] for r in record.values()], t0)}.", "",
              C.md_table(["mesh", *[f"q/p0 at s/B = {sb:g}" for sb in points], "largest q/p0 (at s/B)", "steps done",
                          "cells come apart: most at a step", "Newton iterations", "wall [s]"], rows), "",
+             *[f"- {m} {C.fe2_retries(r['out'])}." for m, r in runs.items() if C.fe2_retries(r["out"])],
              *[f"- {m} stopped: {r['failure']}" for m, r in runs.items() if r["failure"]],
              f"- the cell's drained biaxial at p0: first peak σ1/σ3 = {peak:.4f}", *ref_lines, "",
              "Read: N_q is the limit load of a rigid-plastic, associated Mohr–Coulomb layer with the mechanism fully "
