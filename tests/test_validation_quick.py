@@ -189,3 +189,23 @@ def test_undrained_study_gem_against_dem_dense_and_loose(tmp_path):
         assert loose[label]["summary"]["peak_q"] < 0.5 * dense[label]["summary"]["peak_q"]
     for name in ("table.md", "paths_dense.png", "paths_loose.png"):
         assert os.path.exists(os.path.join(res["results"], name))
+
+
+def test_cyclic_study_gem_against_dem_degradation_and_loose(tmp_path):
+    """Quick cyclic study (50-grain cells, seed 1, DEM at I = 1e-4): on the dense cell GEM and DEM
+    agree on G/Gmax, the modulus falls and the damping rises from ±0.01 % to ±0.1 %; the loose
+    cell builds pore pressure cycle after cycle in both."""
+    import cyclic_study
+
+    res = cyclic_study.main(["--quick", "--results", str(tmp_path)])
+    assert res["dense_max_dg"] < 0.01
+    runs = {(r["kind"], r["amplitude"], r["run"]): r for r in res["runs"]}
+    for label in ("GEM", "DEM I = 0.0001"):
+        small, large = runs[("dense", 1e-4, label)], runs[("dense", 1e-3, label)]
+        assert small["g_ratio_first"] > 0.99 > 0.95 > large["g_ratio_first"]
+        assert large["damping_first"] > 0.01 > small["damping_first"]
+        loose = runs[("loose", 4e-3, label)]
+        assert loose["ru_last"] > loose["ru_first"] > 0.05
+    assert res["threshold_amplitude"]["1"] == 1e-4
+    for name in ("table.md", "degradation.png", "pore_pressure.png", "loops_dense.png", "loops_loose.png"):
+        assert os.path.exists(os.path.join(res["results"], name))
