@@ -84,24 +84,29 @@ def test_fe2_footing_batch_runs_one_job_a_line(tmp_path):
     assert 1e5 < jobs["p1"]["peak_footing_pressure"] < jobs["p2"]["peak_footing_pressure"]
 
 
-def test_cell_tests_batch_gem_and_dem_drained_and_undrained(tmp_path):
+def test_cell_tests_batch_gem_and_dem_drained_undrained_and_cyclic(tmp_path):
     out = tmp_path / "tests"
-    yade_batch(tmp_path, "description test grains steps axialStrain dem inertialNumber outDir\n"
-               f"d 'biaxial' 30 4 0.004 True 1e-3 '{out}'\nu 'undrained' 30 4 0.004 True 1e-3 '{out}'\n",
+    head = "description test grains steps axialStrain amplitude cycles stepsPerCycle dem inertialNumber outDir\n"
+    yade_batch(tmp_path, head + "".join(f"{n} '{t}' 30 4 0.004 5e-4 2 8 True 1e-3 '{out}'\n"
+                                        for n, t in (("d", "biaxial"), ("u", "undrained"), ("c", "cyclic"))),
                "cell_tests.py")
     jobs = {}
-    for name, test in (("d", "biaxial"), ("u", "undrained")):
+    for name, test in (("d", "biaxial"), ("u", "undrained"), ("c", "cyclic")):
         (found,) = glob.glob(str(out / name / "summary.*.json"))
         jobs[name] = json.load(open(found))
         for f in ("cell.npz", "cell.yade.gz", f"gem_{test}.csv", f"gem_{test}.png", f"dem_{test}.csv", f"dem_{test}.png"):
             assert (out / name / f).stat().st_size > 0, f
         assert Cell.load(str(out / name / "cell.npz")).n_grains == 30
-    d, u = jobs["d"], jobs["u"]
-    assert d["gem"]["completed"] and u["gem"]["completed"]
-    assert d["gem"]["max_lateral_error"] < 1e-6 and u["gem"]["max_ev"] < 1e-12
+    d, u, c = jobs["d"], jobs["u"], jobs["c"]
+    assert d["gem"]["completed"] and u["gem"]["completed"] and c["gem"]["completed"]
+    assert d["gem"]["max_lateral_error"] < 1e-6 and u["gem"]["max_ev"] < 1e-12 and c["gem"]["max_ev"] < 1e-12
     # the same packing (seed 1), the same initial stiffness by GEM and DEM within a few percent
     assert d["dem"]["young"] == pytest.approx(d["gem"]["young"], rel=0.1)
     assert u["dem"]["shear_modulus"] == pytest.approx(u["gem"]["shear_modulus"], rel=0.1)
+    assert c["gem"]["cycles_done"] == c["dem"]["cycles_done"] == 2
+    assert c["dem"]["cycles"][1]["shear_modulus"] == pytest.approx(c["gem"]["cycles"][1]["shear_modulus"], rel=0.05)
+    for name in ("gem_cyclic_cycles.csv", "dem_cyclic_cycles.csv"):
+        assert len((out / "c" / name).read_text().splitlines()) == 3
 
 
 def test_a_script_without_a_table_runs_as_default(tmp_path):
