@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import pickle
 import sys
 import time
 
@@ -145,6 +146,45 @@ def build_work_folder(name, fresh=False):
     import shutil
 
     work = os.path.join(WORK, f"{name}_{solver_key()}")
+    if fresh and os.path.isdir(work):
+        shutil.rmtree(work)
+    os.makedirs(work, exist_ok=True)
+    return work
+
+
+def cached_run(path, compute):
+    """The pickled result in ``path`` if it is there, else ``compute()``'s, saved there
+    atomically: a study's cache of one run that does not depend on the GEM build (a DEM test)."""
+    if os.path.exists(path):
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    result = compute()
+    with open(path + ".tmp", "wb") as f:
+        pickle.dump(result, f)
+    os.replace(path + ".tmp", path)
+    return result
+
+
+def element_test(test, *args, **kw):
+    """``test(*args, **kw)`` (an element test of :mod:`yade_fe2.elementtests`) as
+    ``{"curve", "summary", "failure"}``: a test that stops gives its converged rows and its
+    ConvergenceError's message (logged)."""
+    from yade_fe2.errors import ConvergenceError
+
+    try:
+        res, failure = test(*args, **kw), None
+    except ConvergenceError as exc:
+        res, failure = exc.result, str(exc)
+        log(f"  GEM FAILED: {exc}")
+    return {"curve": res["curve"], "summary": res["summary"], "failure": failure}
+
+
+def dem_work_folder(name, fresh=False):
+    """``validation/work/<name>_dem``, created (emptied first if ``fresh``): a study's cache of DEM
+    runs, which do not depend on the GEM build (:func:`cached_run`)."""
+    import shutil
+
+    work = os.path.join(WORK, f"{name}_dem")
     if fresh and os.path.isdir(work):
         shutil.rmtree(work)
     os.makedirs(work, exist_ok=True)

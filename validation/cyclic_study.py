@@ -27,8 +27,6 @@ validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
 import os
-import pickle
-import shutil
 import sys
 import time
 
@@ -47,31 +45,22 @@ P0 = 2e5
 
 def run_gem(cell, tag, amplitude, cycles, per, work):
     from yade_fe2 import elementtests
-    from yade_fe2.errors import ConvergenceError
 
-    out = os.path.join(work, f"gem_{tag}_a{amplitude:g}_c{cycles}_{per}")
     C.log(f"GEM {tag}: {cycles} cycles of ±{100 * amplitude:g} % in {per} steps each ...")
-    try:
-        res, failure = elementtests.cyclic(cell, amplitude, cycles, per, pressure=P0, out=out, resume=True), None
-    except ConvergenceError as exc:
-        res, failure = exc.result, str(exc)
-        C.log(f"  GEM FAILED: {exc}")
-    return {"curve": res["curve"], "summary": res["summary"], "failure": failure}
+    return C.element_test(elementtests.cyclic, cell, amplitude, cycles, per, pressure=P0, resume=True,
+                          out=os.path.join(work, f"gem_{tag}_a{amplitude:g}_c{cycles}_{per}"))
 
 
 def run_dem(cell, tag, amplitude, cycles, per, inertial_number, work):
     from yade_fe2 import dem
 
-    path = os.path.join(work, f"dem_{tag}_a{amplitude:g}_c{cycles}_{per}_I{inertial_number:g}.pkl")
-    if os.path.exists(path):
-        with open(path, "rb") as f:
-            return pickle.load(f)
-    C.log(f"DEM {tag}: {cycles} cycles of ±{100 * amplitude:g} % at I = {inertial_number:g} ...")
-    res = dem.cyclic(cell, amplitude, cycles, per, pressure=P0, inertial_number=inertial_number)
-    run = {"curve": res["curve"], "summary": res["summary"], "failure": None}
-    with open(path, "wb") as f:
-        pickle.dump(run, f)
-    return run
+    def compute():
+        C.log(f"DEM {tag}: {cycles} cycles of ±{100 * amplitude:g} % at I = {inertial_number:g} ...")
+        res = dem.cyclic(cell, amplitude, cycles, per, pressure=P0, inertial_number=inertial_number)
+        return {"curve": res["curve"], "summary": res["summary"], "failure": None}
+
+    return C.cached_run(os.path.join(work, f"dem_{tag}_a{amplitude:g}_c{cycles}_{per}_I{inertial_number:g}.pkl"),
+                        compute)
 
 
 def figures(run, g0):
@@ -183,10 +172,7 @@ def main(argv=None):
     name = "cyclic_study_quick" if q else "cyclic_study"
     t0 = time.perf_counter()
     work = C.build_work_folder(name, fresh=args.fresh)
-    dem_work = os.path.join(C.WORK, name + "_dem")
-    if args.fresh and os.path.isdir(dem_work):
-        shutil.rmtree(dem_work)
-    os.makedirs(dem_work, exist_ok=True)
+    dem_work = C.dem_work_folder(name, fresh=args.fresh)
     loose_work = os.path.join(C.WORK, ("undrained_study_quick" if q else "undrained_study") + "_dem")
     os.makedirs(loose_work, exist_ok=True)
     results = os.path.join(args.results or C.RESULTS, name)

@@ -20,7 +20,6 @@ recomputes everything.
 import argparse
 import json
 import os
-import pickle
 import sys
 import time
 
@@ -62,22 +61,15 @@ def run_gem(cell, seed, axial_strain, steps, work, label):
 def run_dem(cell, seed, I, axial_strain, work):
     from yade_fe2 import dem
 
-    path = os.path.join(work, f"dem_s{seed}_I{I:g}_{axial_strain:g}.pkl")
-    if os.path.exists(path):
-        with open(path, "rb") as f:
-            res = pickle.load(f)
-        C.log(f"DEM seed {seed} I = {I:g}: cached")
-        return res
-    C.log(f"DEM seed {seed} I = {I:g} to {100 * axial_strain:g} % ...")
-    r = dem.biaxial(cell, axial_strain=axial_strain, inertial_number=I, n_records=100)
-    s = r["summary"]
-    C.log(f"  {s['dem_steps']} steps in {s['wall_time']:.1f} s, E = {s['young'] / 1e6:.4g} MPa, ν = {s['poisson']:.4f}, "
-          f"peak R = {s['peak_stress_ratio']:.4f} at {100 * s['peak_axial_strain']:.2f} %")
-    res = {"curve": r["curve"], "summary": s}
-    with open(path + ".tmp", "wb") as f:
-        pickle.dump(res, f)
-    os.replace(path + ".tmp", path)
-    return res
+    def compute():
+        C.log(f"DEM seed {seed} I = {I:g} to {100 * axial_strain:g} % ...")
+        r = dem.biaxial(cell, axial_strain=axial_strain, inertial_number=I, n_records=100)
+        s = r["summary"]
+        C.log(f"  {s['dem_steps']} steps in {s['wall_time']:.1f} s, E = {s['young'] / 1e6:.4g} MPa, "
+              f"ν = {s['poisson']:.4f}, peak R = {s['peak_stress_ratio']:.4f} at {100 * s['peak_axial_strain']:.2f} %")
+        return {"curve": r["curve"], "summary": s}
+
+    return C.cached_run(os.path.join(work, f"dem_s{seed}_I{I:g}_{axial_strain:g}.pkl"), compute)
 
 
 def write_curve(curve, path):

@@ -21,8 +21,6 @@ validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
 import os
-import pickle
-import shutil
 import sys
 import time
 
@@ -53,32 +51,21 @@ def loose_cell(n, seed, work):
 
 def run_gem(cell, tag, axial_strain, steps, work):
     from yade_fe2 import elementtests
-    from yade_fe2.errors import ConvergenceError
 
-    out = os.path.join(work, f"gem_{tag}")
     C.log(f"GEM {tag}: {steps} steps to {100 * axial_strain:g} % ...")
-    try:
-        res = elementtests.undrained(cell, axial_strain, steps, out=out, resume=True)
-        failure = None
-    except ConvergenceError as exc:
-        res, failure = exc.result, str(exc)
-        C.log(f"  GEM FAILED: {exc}")
-    return {"curve": res["curve"], "summary": res["summary"], "failure": failure}
+    return C.element_test(elementtests.undrained, cell, axial_strain, steps, out=os.path.join(work, f"gem_{tag}"),
+                          resume=True)
 
 
 def run_dem(cell, tag, axial_strain, inertial_number, work):
     from yade_fe2 import dem
 
-    path = os.path.join(work, f"dem_{tag}_I{inertial_number:g}_{axial_strain:g}.pkl")
-    if os.path.exists(path):
-        with open(path, "rb") as f:
-            return pickle.load(f)
-    C.log(f"DEM {tag}: I = {inertial_number:g} to {100 * axial_strain:g} % ...")
-    res = dem.undrained(cell, axial_strain, inertial_number=inertial_number, n_records=100)
-    run = {"curve": res["curve"], "summary": res["summary"], "failure": None}
-    with open(path, "wb") as f:
-        pickle.dump(run, f)
-    return run
+    def compute():
+        C.log(f"DEM {tag}: I = {inertial_number:g} to {100 * axial_strain:g} % ...")
+        res = dem.undrained(cell, axial_strain, inertial_number=inertial_number, n_records=100)
+        return {"curve": res["curve"], "summary": res["summary"], "failure": None}
+
+    return C.cached_run(os.path.join(work, f"dem_{tag}_I{inertial_number:g}_{axial_strain:g}.pkl"), compute)
 
 
 def rate_study(cell, tag, axial_strain, rates, work, gem, early=0.01):
@@ -167,10 +154,7 @@ def main(argv=None):
     name = "undrained_study_quick" if q else "undrained_study"
     t0 = time.perf_counter()
     work = C.build_work_folder(name, fresh=args.fresh)
-    dem_work = os.path.join(C.WORK, name + "_dem")
-    if args.fresh and os.path.isdir(dem_work):
-        shutil.rmtree(dem_work)
-    os.makedirs(dem_work, exist_ok=True)
+    dem_work = C.dem_work_folder(name, fresh=args.fresh)
     results = os.path.join(args.results or C.RESULTS, name)
     os.makedirs(results, exist_ok=True)
 
