@@ -1,4 +1,4 @@
-"""Shared fixtures: hand-made lattices (no YADE) and one small packed cell (YADE, once a session)."""
+"""Shared fixtures: hand-made lattices (no YADE) and small packed cells (YADE, once a session)."""
 import math
 import os
 
@@ -66,6 +66,15 @@ def packed30():
     from yade_fe2.packing import pack_cell
 
     return pack_cell(30, seed=7)
+
+
+@pytest.fixture(scope="session")
+def loose50():
+    """A 50-grain cell packed with contact friction 30° at 0.2 MPa (seed 1): a loose, contractive
+    structure (e = 0.29), for the undrained and cyclic tests."""
+    from yade_fe2.packing import pack_cell
+
+    return pack_cell(50, seed=1, packing_friction_deg=30.0)
 
 
 def pytest_configure(config):

@@ -26,14 +26,6 @@ def dense():
 
 
 @pytest.fixture(scope="module")
-def loose():
-    """Packed with contact friction 30° (a loose, contractive structure)."""
-    from yade_fe2.packing import pack_cell
-
-    return pack_cell(50, seed=1, packing_friction_deg=30.0)
-
-
-@pytest.fixture(scope="module")
 def gem_dense(dense, tmp_path_factory):
     return elementtests.cyclic(dense, amplitude=1e-3, cycles=2, steps_per_cycle=40,
                                out=str(tmp_path_factory.mktemp("cyc")))
@@ -109,26 +101,26 @@ def test_gem_against_yade_dem_on_the_same_packing(dense, gem_dense):
         assert abs(cd["ru_end"] - cg["ru_end"]) < 0.002
 
 
-def test_loose_cell_builds_pore_pressure_to_the_stop(loose, tmp_path):
+def test_loose_cell_builds_pore_pressure_to_the_stop(loose50, tmp_path):
     """At ±0.4 % the loose cell contracts cycle after cycle in both solvers; with the stop at
     p <= 50 % of p0 both tests end early, there, and without the stop GEM goes on."""
     kw = dict(amplitude=4e-3, cycles=10, liquefied_ratio=0.5)
-    g = elementtests.cyclic(loose, steps_per_cycle=40, out=str(tmp_path), **kw)["summary"]
-    d = dem.cyclic(loose, points_per_cycle=40, inertial_number=1e-4, **kw)["summary"]
+    g = elementtests.cyclic(loose50, steps_per_cycle=40, out=str(tmp_path), **kw)["summary"]
+    d = dem.cyclic(loose50, points_per_cycle=40, inertial_number=1e-4, **kw)["summary"]
     for s in (g, d):
         assert s["stopped_at_liquefaction"] and s["liquefied_cycle"] is not None and s["liquefied_cycle"] < 10
         assert s["final_p"] <= 0.5 * s["initial_p"] and s["max_ru"] >= 0.5
         ru = [c["ru_end"] for c in s["cycles"]]
         assert ru[0] > 0.05 and all(b > a - 0.02 for a, b in zip(ru, ru[1:]))
     assert g["completed"] and g["steps_done"] < 400
-    on = elementtests.cyclic(loose, steps_per_cycle=40, stop_at_liquefaction=False, **dict(kw, cycles=7))["summary"]
+    on = elementtests.cyclic(loose50, steps_per_cycle=40, stop_at_liquefaction=False, **dict(kw, cycles=7))["summary"]
     assert on["steps_done"] == 280 and not on["stopped_at_liquefaction"]
 
 
-def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
+def test_resume_is_bitwise_and_refuses_another_run(loose50, tmp_path):
     full, part = str(tmp_path / "full"), str(tmp_path / "part")
     kw = dict(amplitude=2e-3, cycles=2, steps_per_cycle=16)
-    elementtests.cyclic(loose, out=full, **kw)
+    elementtests.cyclic(loose50, out=full, **kw)
 
     class Stop(Exception):
         pass
@@ -138,14 +130,14 @@ def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        elementtests.cyclic(loose, out=part, progress=stop_at_19, **kw)
-    res = elementtests.cyclic(loose, out=part, resume=True, **kw)
+        elementtests.cyclic(loose50, out=part, progress=stop_at_19, **kw)
+    res = elementtests.cyclic(loose50, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 32
     rows = [csv_without_wall_time(f"{d}/gem_cyclic.csv") for d in (full, part)]
     assert len(rows[0]) == 34 and rows[0] == rows[1]
     assert open(f"{full}/gem_cyclic_cycles.csv").read() == open(f"{part}/gem_cyclic_cycles.csv").read()
     with pytest.raises(InputError, match="another run"):
-        elementtests.cyclic(loose, out=part, resume=True, **dict(kw, amplitude=1e-3))
+        elementtests.cyclic(loose50, out=part, resume=True, **dict(kw, amplitude=1e-3))
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -23,14 +23,6 @@ def dense():
 
 
 @pytest.fixture(scope="module")
-def loose():
-    """Packed with contact friction 30° (a loose, contractive structure, e = 0.29)."""
-    from yade_fe2.packing import pack_cell
-
-    return pack_cell(50, seed=1, packing_friction_deg=30.0)
-
-
-@pytest.fixture(scope="module")
 def gem_dense(dense, tmp_path_factory):
     return elementtests.undrained(dense, axial_strain=0.01, steps=12, out=str(tmp_path_factory.mktemp("und")))
 
@@ -77,9 +69,9 @@ def test_gem_against_yade_dem_on_the_same_packing(gem_dense, dem_dense):
     assert dem_dense["summary"]["shear_modulus"] == pytest.approx(gem_dense["summary"]["shear_modulus"], rel=0.05)
 
 
-def test_loose_cell_liquefies_in_gem_and_dem(loose):
-    g = elementtests.undrained(loose, axial_strain=0.04, steps=40)["summary"]
-    d = dem.undrained(loose, axial_strain=0.04, inertial_number=1e-4, n_records=40)["summary"]
+def test_loose_cell_liquefies_in_gem_and_dem(loose50):
+    g = elementtests.undrained(loose50, axial_strain=0.04, steps=40)["summary"]
+    d = dem.undrained(loose50, axial_strain=0.04, inertial_number=1e-4, n_records=40)["summary"]
     for s in (g, d):
         assert s["liquefied_axial_strain"] is not None and s["liquefied_axial_strain"] < 0.04
         assert s["min_p"] <= 0.05 * s["initial_p"]
@@ -129,12 +121,12 @@ def test_consolidates_to_another_initial_pressure(dense):
     assert g["curve"]["q"][0] < 1e-6 * 3e5                               # isotropic at the start
 
 
-def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
+def test_resume_is_bitwise_and_refuses_another_run(loose50, tmp_path):
     """On the loose cell, whose steps relax and collapse, a stopped test resumed from its
     checkpoint gives the uninterrupted curve to the last bit; another pressure is refused."""
     full, part = str(tmp_path / "full"), str(tmp_path / "part")
     kw = dict(axial_strain=0.02, steps=10)
-    elementtests.undrained(loose, out=full, **kw)
+    elementtests.undrained(loose50, out=full, **kw)
 
     class Stop(Exception):
         pass
@@ -144,10 +136,10 @@ def test_resume_is_bitwise_and_refuses_another_run(loose, tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        elementtests.undrained(loose, out=part, progress=stop_after_6, **kw)
-    res = elementtests.undrained(loose, out=part, resume=True, **kw)
+        elementtests.undrained(loose50, out=part, progress=stop_after_6, **kw)
+    res = elementtests.undrained(loose50, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 10
     rows = [csv_without_wall_time(f"{d}/gem_undrained.csv") for d in (full, part)]
     assert len(rows[0]) == 12 and rows[0] == rows[1]
     with pytest.raises(InputError, match="another run"):
-        elementtests.undrained(loose, out=part, resume=True, pressure=3e5, **kw)
+        elementtests.undrained(loose50, out=part, resume=True, pressure=3e5, **kw)
