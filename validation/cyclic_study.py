@@ -19,7 +19,8 @@ numbers 1e-4 and 2.5e-5):
   stopped at liquefaction (``p <= 5 %`` of p0): ``r_u`` cycle by cycle and the cycles to
   liquefaction.
 
-DEM runs on seed 1 only. ``--quick``: 50-grain cells, seed 1, two amplitudes, fewer cycles and
+DEM runs on seed 1 only; the loose seed-1 cell is also run by GEM with 80, 160 and 320 steps per
+cycle (:data:`LOOSE_STEPS`), the step-size counterpart of DEM's rate. ``--quick``: 50-grain cells, seed 1, two amplitudes, fewer cycles and
 16 steps per cycle, DEM at 1e-4 only. Writes ``validation/results/cyclic_study[_quick]/``:
 ``table.md``, ``table.json``, ``degradation.png``, ``pore_pressure.png``, the loops of seed 1
 (``loops_dense.png``, ``loops_loose.png``) and each run's per-cycle CSV. Runs are cached in
@@ -40,6 +41,8 @@ from undrained_study import loose_cell  # noqa: E402
 AMPLITUDES = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
 #: axial strain amplitudes of the loose cells
 LOOSE_AMPLITUDES = (1e-3, 2e-3, 4e-3)
+#: GEM steps per cycle of the loose seed-1 cell's step-size study (the first is every run's)
+LOOSE_STEPS = (40, 80, 160, 320)
 P0 = 2e5
 
 
@@ -64,14 +67,21 @@ def run_dem(cell, tag, amplitude, cycles, per, inertial_number, work):
 
 
 def figures(run, g0):
-    """The table's figures of one run: G/G_max, damping and r_u of the first and last cycles."""
-    cyc = run["summary"]["cycles"]
-    first, last = cyc[0], cyc[-1]
-    return {"gamma_amplitude": first["gamma_amplitude"], "g_ratio_first": first["shear_modulus"] / g0,
-            "g_ratio_last": last["shear_modulus"] / g0, "damping_first": first["damping_ratio"],
-            "damping_last": last["damping_ratio"], "ru_first": first["ru_end"], "ru_last": last["ru_end"],
-            "cycles_done": run["summary"]["cycles_done"], "liquefied_cycle": run["summary"]["liquefied_cycle"],
-            "max_ru": run["summary"]["max_ru"], "wall_time": run["summary"]["wall_time"]}
+    """The table's figures of one run: G/G_max, damping and r_u of the first and last complete
+    cycles (None where it liquefied within its first cycle), and where it liquefied."""
+    s = run["summary"]
+    out = {"cycles_done": s["cycles_done"], "liquefied_cycle": s["liquefied_cycle"], "max_ru": s["max_ru"],
+           "wall_time": s["wall_time"]}
+    cyc = s["cycles"]
+    for key, name in (("gamma_amplitude", None), ("g_ratio", "shear_modulus"), ("damping", "damping_ratio"),
+                      ("ru", "ru_end")):
+        for end, c in (("first", cyc[0] if cyc else None), ("last", cyc[-1] if cyc else None)):
+            field = key if name is None else f"{key}_{end}"
+            if name is None and end == "last":
+                continue
+            value = None if c is None else c[name or key]
+            out[field] = value / g0 if value is not None and key == "g_ratio" else value
+    return out
 
 
 def plot_degradation(dense, path, title):
@@ -102,7 +112,7 @@ def plot_degradation(dense, path, title):
     plt.close(fig)
 
 
-def plot_pore_pressure(loose, per, path, title):
+def plot_pore_pressure(loose, path, title):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -111,12 +121,13 @@ def plot_pore_pressure(loose, per, path, title):
     amps = sorted({a for (_, _, a) in loose})
     fig, axes = plt.subplots(1, len(amps), figsize=(4.5 * len(amps), 4), squeeze=False)
     for ax, a in zip(axes[0], amps):
-        for (seed, label, amp), run in sorted(loose.items()):
+        for (seed, label, amp), (run, per) in sorted(loose.items()):
             if amp != a:
                 continue
             p = run["curve"]["p"]
-            style = "-" if label == "GEM" else ("--" if "0.0001" in label else ":")
-            color = f"C{seed - 1}" if label == "GEM" else "k"
+            gem = label.startswith("GEM")
+            style = "-" if label == "GEM" else (":" if gem else ("--" if "0.0001" in label else "-."))
+            color = (f"C{seed - 1}" if label == "GEM" else "0.5") if gem else "k"
             ax.plot(np.arange(len(p)) / per, 1 - p / p[0], style, color=color, lw=1, label=f"seed {seed} {label}")
         ax.axhline(0.95, color="r", lw=0.8, ls="-.")
         ax.set_title(f"±{100 * a:g} % axial")
@@ -187,30 +198,32 @@ def main(argv=None):
             cell = C.cached_cell(n, seed) if kind == "dense" else loose_cell(n, seed, loose_work)
             tag = f"{kind}_s{seed}_n{n}"
             for a in amps:
-                by = {"GEM": run_gem(cell, tag, a, ncyc, per, work)}
-                g0[(kind, seed)] = by["GEM"]["summary"]["shear_modulus_tangent"]
+                by = {"GEM": (run_gem(cell, tag, a, ncyc, per, work), per)}
+                g0[(kind, seed)] = by["GEM"][0]["summary"]["shear_modulus_tangent"]
                 if seed == 1:
                     for rate in rates:
-                        by[f"DEM I = {rate:g}"] = run_dem(cell, tag, a, ncyc, per, rate, dem_work)
-                for label, run in by.items():
-                    if not run["summary"].get("cycles"):
-                        C.log(f"  {tag} ±{a:g} {label}: no complete cycle")
-                        continue
+                        by[f"DEM I = {rate:g}"] = (run_dem(cell, tag, a, ncyc, per, rate, dem_work), per)
+                    if kind == "loose" and not q:
+                        for steps in LOOSE_STEPS[1:]:
+                            by[f"GEM {steps} steps/cycle"] = (run_gem(cell, tag, a, ncyc, steps, work), steps)
+                for label, (run, steps) in by.items():
                     f = figures(run, g0[(kind, seed)])
-                    table.append(dict(f, kind=kind, seed=seed, amplitude=a, run=label, failure=run["failure"]))
+                    table.append(dict(f, kind=kind, seed=seed, amplitude=a, run=label, steps_per_cycle=steps,
+                                      failure=run["failure"]))
                     write_cycles(run["summary"]["cycles"], os.path.join(
-                        results, f"{tag}_a{a:g}_{label.replace(' ', '').replace('=', '')}_cycles.csv"))
+                        results, f"{tag}_a{a:g}_{label.replace(' ', '').replace('=', '').replace('/', '')}_cycles.csv"))
                     if kind == "dense":
                         dense.setdefault((seed, label), []).append(f)
                     else:
-                        loose[(seed, label, a)] = run
-                    if seed == 1 and a == (1e-3 if kind == "dense" else amps[-1]):
+                        loose[(seed, label, a)] = (run, steps)
+                    if seed == 1 and a == (1e-3 if kind == "dense" else amps[-1]) and steps == per:
                         loops[kind][f"{label}, ±{100 * a:g} %"] = run
 
     plot_degradation(dense, os.path.join(results, "degradation.png"),
                      f"Dense {n}-grain cells, p0 = 0.2 MPa: GEM (colours), DEM seed 1 (black)")
-    plot_pore_pressure(loose, per, os.path.join(results, "pore_pressure.png"),
-                       f"Loose {n}-grain cells: pore pressure ratio, GEM (colours) and DEM seed 1 (black)")
+    plot_pore_pressure(loose, os.path.join(results, "pore_pressure.png"),
+                       f"Loose {n}-grain cells: pore pressure ratio, GEM (colours; grey: finer steps) and DEM "
+                       "seed 1 (black)")
     for kind in ("dense", "loose"):
         if loops[kind]:
             plot_loops(loops[kind], per, os.path.join(results, f"loops_{kind}.png"), f"{kind} cell, seed 1")
@@ -227,15 +240,25 @@ def main(argv=None):
                            default=None) for seed in seeds}
     liq = {(r["seed"], r["run"], r["amplitude"]): r["liquefied_cycle"] for r in table if r["kind"] == "loose"}
 
+    def spread(a, gem):
+        """The loose seed-1 runs at amplitude ``a`` by GEM (or DEM): their liquefaction cycles, or
+        r_u at the end where a run did not liquefy."""
+        runs = [r for r in table if r["kind"] == "loose" and r["seed"] == 1 and r["amplitude"] == a
+                and r["run"].startswith("GEM") == gem]
+        return ", ".join(f"{r['liquefied_cycle']:.2f}" if r["liquefied_cycle"] is not None
+                         else f"none (r_u {r['ru_last']:.2f})" for r in runs)
+
     def pct(x, spec=".3g"):
         return "—" if x is None else f"{100 * x:{spec}}"
 
+    def pair(a, b, spec, scale=1.0):
+        return "—" if a is None else f"{scale * a:{spec}} / {scale * b:{spec}}"
+
     header = ["cell", "seed", "a [%]", "run", "γa [%]", "G/Gmax 1st / last", "D [%] 1st / last",
               "r_u 1st / last", "cycles", "liquefied in cycle", "wall [s]"]
-    rows = [[r["kind"], r["seed"], f"{100 * r['amplitude']:g}", r["run"], f"{100 * r['gamma_amplitude']:.3g}",
-             f"{r['g_ratio_first']:.3f} / {r['g_ratio_last']:.3f}",
-             f"{100 * r['damping_first']:.3g} / {100 * r['damping_last']:.3g}",
-             f"{r['ru_first']:.3g} / {r['ru_last']:.3g}", r["cycles_done"],
+    rows = [[r["kind"], r["seed"], f"{100 * r['amplitude']:g}", r["run"], pct(r["gamma_amplitude"]),
+             pair(r["g_ratio_first"], r["g_ratio_last"], ".3f"), pair(r["damping_first"], r["damping_last"], ".3g", 100),
+             pair(r["ru_first"], r["ru_last"], ".3g"), r["cycles_done"],
              "—" if r["liquefied_cycle"] is None else f"{r['liquefied_cycle']:.2f}", f"{r['wall_time']:.1f}"]
             for r in table]
     lines = ["# Cyclic undrained (constant-volume) tests: GEM against YADE DEM", "",
@@ -249,13 +272,21 @@ def main(argv=None):
              f"- Dense seed 1, GEM against DEM at I = {rates[-1]:g}: G/Gmax of the first cycle differs by "
              f"{100 * np.mean(dg):.2f} % on average (at most {100 * np.max(dg):.2f} %); the first cycle's damping "
              + ", ".join(f"±{100 * a:g} %: {100 * g:.3g} / {100 * d:.3g} %" for a, g, d in dd) + " (GEM / DEM).",
-             "- The elastic range (every contact sticks: first-cycle damping under 0.1 %, |r_u| < 1e-4 after the cycles), "
-             "largest such amplitude: " + ", ".join(f"seed {s}: {pct(t, 'g')} %" for s, t in threshold.items())
-             + ". Below it GEM's loop is the line of the exact tangent; no pore pressure builds up (a threshold "
-             "strain, as in sands).",
+             "- Below a threshold amplitude (first-cycle damping under 0.1 % and |r_u| < 1e-4 after the cycles) "
+             "hardly a contact slides and no pore pressure builds up, as below the threshold shear strain of sands; "
+             "the largest such amplitude: " + ", ".join(f"seed {s}: {pct(t, 'g')} %" for s, t in threshold.items())
+             + ". Where every contact sticks GEM's loop is the line of the exact tangent (damping ~1e-7 %), while "
+             "DEM's damping there is a rate effect (it falls with the rate).",
              "- Loose cells, the cycle of liquefaction: " + "; ".join(
                  f"seed {s} {label} ±{100 * a:g} %: " + ("none" if c is None else f"{c:.2f}")
                  for (s, label, a), c in sorted(liq.items())) + ".",
+             *([] if q else ["- On the loose seed-1 cell the cycle of liquefaction (r_u at the end of the last cycle "
+                             "where none) moves with GEM's step size as DEM's with its rate: " + "; ".join(
+                                 f"±{100 * a:g} %: GEM {spread(a, True)} over {LOOSE_STEPS[0]}–{LOOSE_STEPS[-1]} "
+                                 f"steps per cycle, DEM {spread(a, False)} over I = "
+                                 + ", ".join(f"{r:g}" for r in rates) for a in loose_amplitudes)
+                             + ". The collapses of a loose structure are instabilities whose outcome depends on the "
+                             "path to them: neither count is a converged figure on 200-grain cells."]),
              "", f"Wall time of this invocation {time.perf_counter() - t0:.0f} s (cached runs reused)."]
     md = "\n".join(lines)
     with open(os.path.join(results, "table.md"), "w") as f:
