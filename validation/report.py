@@ -180,7 +180,8 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
 
 - **Builds.** This file was made by `report.py` on GEM build 3d8d1a37ef (macro solver
   cd2be6b7e9, the hash of fe2/model.py; since the solver moved to fe2/solver.py the same code
-  hashes 051eb49ca0), 2026-12-21, on an AMD EPYC machine with 2 cores. That build is ae9d55f2bf plus
+  hashes 051eb49ca0, and 4e51d3ac09 since a resumed run may change its budgets, the same
+  numerics), 2026-12-22, on an AMD EPYC machine with 2 cores. That build is ae9d55f2bf plus
   one rule: a strain-driven increment beyond `SolverOptions.max_increment` (0.5) is refused at
   once (`validation/MEASUREMENTS.md` §3). The cell-level studies (sections 1–3) were rerun on
   ae9d55f2bf, their packings made anew by YADE where the cache lacked them, and again on
@@ -194,11 +195,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   solved by KLU since the previous report, so the post-peak paths differ from its runs from
   the first step's last bits on. The 4 × 8 / 200-grain φ = 25° runs ran on a24195c25f, the same
   solver with another error message. The benchmarks (`bench_cell.py`, `bench_fe2.py`) ran on
-  310e9b14cd and ba27e72d69, the same numerics; bench_cell.py again on 3d8d1a37ef. Rerun on
+  310e9b14cd and ba27e72d69, the same numerics; both again on 3d8d1a37ef. Rerun on
   3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
   DEM curves moved by up to 0.57 % in σ1/σ3 before GEM's first peak and 41 % at a point past
   it, their round-off changed since the DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
-  new `undrained_study.py`. By reference from earlier builds: the `--accept-tol` variants (identical to the default run
+  new `undrained_study.py` and `cyclic_study.py`; the 12 × 8 footing resumed from its stop. By reference from earlier builds: the `--accept-tol` variants (identical to the default run
   figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
   d5cadb574f), `peer_study.py`, the trial profiles and `grow_after_study.py` (476a1fa467 and
   earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
@@ -254,9 +255,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   14.5 (24 × 16, on 3d8d1a37ef: 6141 Newton iterations, 3734 s) at 30 %, falling to 7.7 at 39 %
   as cells come apart (42 of 1536 at most) and ending at 8.1. Prandtl's N_q for the cell's own peak friction angle (29.0°) is 16.5. The peak
   falls as the mesh is refined and the strain gathers under the footing's edge: the
-  unregularised softening of the mesh study. The 12 × 8 run stops at s/B = 36 % (Newton did not
-  converge at the smallest sub-step while the cells followed the iterates), reported with its
-  converged steps.
+  unregularised softening of the mesh study. The 12 × 8 run stopped in step 37 (s/B = 36 %:
+  Newton did not converge at the smallest sub-step while the cells followed the iterates);
+  resumed on 3d8d1a37ef with larger budgets (`max_cutbacks` 8, `last_follow_iter` 200) it took
+  444 iterations in that step and completed: q/p0 = 8.69 at s/B = 0.5 (3614 Newton iterations,
+  983 s). At s/B = 0.5 the three meshes give 11.75, 8.69 and 8.07.
 - **Undrained (constant-volume) biaxial tests** (undrained_study.py, beyond the paper; 200-grain
   cells at 0.2 MPa, seeds 1–3, GEM in 100 steps to 5 %): on dense cells GEM and YADE DEM at
   I = 2.5e-5 agree in q to 0.59 % on average (1.42 % at most) up to 2 %, the cells dilating to
@@ -266,6 +269,20 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   e = 0.25–0.28) peak at q = 14–105 kPa and collapse; two of three liquefy in GEM (p → 0 at
   0.39 % and 1.49 %), and the DEM paths past the peak depend on the rate (at I = 1e-4 the same
   two liquefy, at 0.37 % and 2.95 %; at 2.5e-5 only one, at 3.45 %).
+- **Cyclic undrained tests** (cyclic_study.py, beyond the paper; 200-grain cells at 0.2 MPa,
+  40 GEM steps per cycle, DEM on seed 1 at I = 1e-4 and 2.5e-5). Dense cells, 3 cycles at
+  ±0.001 … ±0.3 %: G/G_max falls to 0.57–0.61 and the damping rises to 7.7–9.3 % at γa = 0.6 %;
+  GEM and DEM at 2.5e-5 agree on the first cycle's G/G_max to 0.20 % on average (0.46 % at most)
+  and on its damping to 1 % from ±0.03 % up. Below ±0.003–0.01 % (γa = 0.006–0.02 %, the
+  threshold shear strain of sands is about 0.01 %) the damping stays under 0.1 % and no pore
+  pressure builds up; where every contact sticks GEM's loop is the exact tangent's line (damping
+  1e-7 %), while DEM's damping there (1.26 % at 1e-4, 0.32 % at 2.5e-5) is a rate effect. Loose
+  cells, up to 20 cycles: by GEM seeds 1 and 2 liquefy at ±0.4 % in 5.0 and 8.0 cycles, seed 3
+  (e = 0.276) in 1.68 at ±0.1 % and within its first cycle above; DEM liquefies seed 1 sooner
+  (±0.4 %: 2.25 and 1.90 cycles; ±0.2 %: 10.2 and 10.8, where GEM reaches r_u = 0.29 in 20).
+  GEM's count moves with its step size (±0.4 %: 5.0, 2.6, 4.2, 3.4 cycles at 40, 80, 160, 320
+  steps per cycle) as DEM's with its rate: on loose 200-grain cells it is not a converged figure
+  in either solver.
 - **Shear bands from the cells** (localization_study.py): the condensed tangent of a 200-grain
   cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
   at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
@@ -287,10 +304,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   relaxation steps and 33 pseudo-transient iterations per step on average). The floor: 100
   steps of one Newton iteration each (1.52 ms with its factorization and the tangent) would
   take 0.15 s, 4.0× faster than that DEM run, so 10× is out of reach for this design. FE² against YADE FEMxDEM
-  (bench_fe2.py, 19:40, the peer measured in the same run on its own reduced problem and
-  cells): 16.9× faster on the reduced problem, with our cells in equilibrium to 7e-9 against
-  the peer's 0.027; extrapolated to the peer's 512 cells, 12.8× over the first 5 steps and
-  **0.91× over its whole path of 100 steps to 10 %** (goal 20×): past the peak our step costs
+  (bench_fe2.py, rerun 2026-12-22 00:49 on 3d8d1a37ef, the peer measured in the same run on its
+  own reduced problem and cells): 22.8× faster on the reduced problem (16.9× on ba27e72d69 the
+  evening before, with the same iterations), with our cells in equilibrium to 7e-9 against the
+  peer's 0.027; extrapolated to the peer's 512 cells, 14.5× over the first 5 steps and
+  **1.05× over its whole path of 100 steps to 10 %** (goal 20×): past the peak our step costs
   14× its pre-peak cost, the peer's does not grow. Where that time goes: the whole-path trial
   profile (fe2_trial_profile.py --path, 476a1fa467): 7 % of the cell trials take 57 % of the
   cell time, each after two failing pseudo-transient continuations before the dissipative
