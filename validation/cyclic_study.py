@@ -19,8 +19,9 @@ numbers 1e-4 and 2.5e-5):
   stopped at liquefaction (``p <= 5 %`` of p0): ``r_u`` cycle by cycle and the cycles to
   liquefaction.
 
-DEM runs on seed 1 only; the loose seed-1 cell is also run by GEM with 80, 160 and 320 steps per
-cycle (:data:`LOOSE_STEPS`), the step-size counterpart of DEM's rate. ``--quick``: 50-grain cells, seed 1, two amplitudes, fewer cycles and
+DEM runs on seed 1 only; the seed-1 cells are also run by GEM with finer steps, the step-size
+counterpart of DEM's rate: the loose one with 80, 160 and 320 steps per cycle
+(:data:`LOOSE_STEPS`), the dense one with 80 and 160 at :data:`DENSE_STEP_AMPLITUDES`. ``--quick``: 50-grain cells, seed 1, two amplitudes, fewer cycles and
 16 steps per cycle, DEM at 1e-4 only. Writes ``validation/results/cyclic_study[_quick]/``:
 ``table.md``, ``table.json``, ``degradation.png``, ``pore_pressure.png``, the loops of seed 1
 (``loops_dense.png``, ``loops_loose.png``) and each run's per-cycle CSV. Runs are cached in
@@ -43,6 +44,8 @@ AMPLITUDES = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
 LOOSE_AMPLITUDES = (1e-3, 2e-3, 4e-3)
 #: GEM steps per cycle of the loose seed-1 cell's step-size study (the first is every run's)
 LOOSE_STEPS = (40, 80, 160, 320)
+#: the dense seed-1 cell's step-size study: these amplitudes also at 80 and 160 steps per cycle
+DENSE_STEP_AMPLITUDES = (1e-3, 3e-3)
 P0 = 2e5
 
 
@@ -203,16 +206,17 @@ def main(argv=None):
                 if seed == 1:
                     for rate in rates:
                         by[f"DEM I = {rate:g}"] = (run_dem(cell, tag, a, ncyc, per, rate, dem_work), per)
-                    if kind == "loose" and not q:
-                        for steps in LOOSE_STEPS[1:]:
-                            by[f"GEM {steps} steps/cycle"] = (run_gem(cell, tag, a, ncyc, steps, work), steps)
+                    finer = () if q else (LOOSE_STEPS[1:] if kind == "loose" else
+                                          (80, 160) if a in DENSE_STEP_AMPLITUDES else ())
+                    for steps in finer:
+                        by[f"GEM {steps} steps/cycle"] = (run_gem(cell, tag, a, ncyc, steps, work), steps)
                 for label, (run, steps) in by.items():
                     f = figures(run, g0[(kind, seed)])
                     table.append(dict(f, kind=kind, seed=seed, amplitude=a, run=label, steps_per_cycle=steps,
                                       failure=run["failure"]))
                     write_cycles(run["summary"]["cycles"], os.path.join(
                         results, f"{tag}_a{a:g}_{label.replace(' ', '').replace('=', '').replace('/', '')}_cycles.csv"))
-                    if kind == "dense":
+                    if kind == "dense" and steps == per:
                         dense.setdefault((seed, label), []).append(f)
                     else:
                         loose[(seed, label, a)] = (run, steps)
@@ -235,6 +239,11 @@ def main(argv=None):
              for r in table if r["kind"] == "dense" and r["seed"] == 1 and r["run"] == "GEM"]
     dg = [abs(d["g_ratio_first"] / g["g_ratio_first"] - 1) for g, d in pairs]
     dd = [(g["amplitude"], g["damping_first"], d["damping_first"]) for g, d in pairs]
+    steps_check = [(a, r["steps_per_cycle"], r["g_ratio_first"] / g["g_ratio_first"] - 1,
+                    r["damping_first"] / g["damping_first"] - 1)
+                   for g, _ in pairs for a in [g["amplitude"]]
+                   for r in table if r["kind"] == "dense" and r["seed"] == 1 and r["amplitude"] == a
+                   and r["run"].startswith("GEM ")]
     threshold = {seed: max((r["amplitude"] for r in table if r["kind"] == "dense" and r["run"] == "GEM"
                             and r["seed"] == seed and abs(r["ru_last"]) < 1e-4 and r["damping_first"] < 1e-3),
                            default=None) for seed in seeds}
@@ -272,6 +281,10 @@ def main(argv=None):
              f"- Dense seed 1, GEM against DEM at I = {rates[-1]:g}: G/Gmax of the first cycle differs by "
              f"{100 * np.mean(dg):.2f} % on average (at most {100 * np.max(dg):.2f} %); the first cycle's damping "
              + ", ".join(f"±{100 * a:g} %: {100 * g:.3g} / {100 * d:.3g} %" for a, g, d in dd) + " (GEM / DEM).",
+             *([] if not steps_check else [
+                 "- Dense seed 1, GEM's step size: the first cycle's G/G_max and damping at finer steps against "
+                 f"{per} steps per cycle: " + "; ".join(f"±{100 * a:g} %, {k} steps: {100 * dg_:+.2f} %, {100 * dd_:+.2f} %"
+                                                     for a, k, dg_, dd_ in steps_check) + "."]),
              "- Below a threshold amplitude (first-cycle damping under 0.1 % and |r_u| < 1e-4 after the cycles) "
              "hardly a contact slides and no pore pressure builds up, as below the threshold shear strain of sands; "
              "the largest such amplitude: " + ", ".join(f"seed {s}: {pct(t, 'g')} %" for s, t in threshold.items())
@@ -292,7 +305,7 @@ def main(argv=None):
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write(md + "\n")
     return C.finish_study({"runs": table, "dense_mean_dg": float(np.mean(dg)), "dense_max_dg": float(np.max(dg)),
-                           "damping_first": dd, "threshold_amplitude": {str(k): v for k, v in threshold.items()},
+                           "damping_first": dd, "dense_steps": steps_check, "threshold_amplitude": {str(k): v for k, v in threshold.items()},
                            "liquefied_cycle": [[s, label, a, c] for (s, label, a), c in sorted(liq.items())], "build": C.solver_key(), "results": results},
                           os.path.join(results, "table.json"), md, "cyclic_study.py", argv, t0)
 
