@@ -8,8 +8,8 @@
 Every job packs its cell with YADE (``grains``, ``seed``, ``packingFriction``: 0 for the densest
 packing, 30 for a loose one) at ``pressure``, runs the GEM test (``biaxial``: drained, σxx held
 at -pressure; ``undrained``: the area held, to ``axialStrain`` in ``steps`` steps; ``cyclic``:
-the area held, ``cycles`` cycles of ±``amplitude`` in ``stepsPerCycle`` steps each, stopped at
-liquefaction), and with ``dem=True`` the same test by YADE's dynamic DEM at ``inertialNumber``.
+the area held, ``cycles`` cycles of ±``amplitude`` in ``stepsPerCycle`` steps each, of εyy or,
+with ``shear='simple'``, of γxy, stopped at liquefaction), and with ``dem=True`` the same test by YADE's dynamic DEM at ``inertialNumber``.
 It writes to ``<outDir>/<description>/``: the cell (``cell.npz``, ``cell.yade.gz``),
 ``gem_<test>.csv``, ``.png``, ``.json`` and the checkpoint (a rerun resumes an unfinished test),
 ``dem_<test>.csv`` and ``.png`` with ``dem`` (and for ``cyclic`` the per-cycle
@@ -30,6 +30,7 @@ utils.readParamsFromTable(
     amplitude=1e-3,        # axial strain amplitude (cyclic)
     cycles=10,             # cycles (cyclic)
     stepsPerCycle=40,      # GEM steps, and DEM rows, per cycle (cyclic; a multiple of 4)
+    shear="axial",         # cyclic: 'axial' (εyy cycled, the area held) or 'simple' (γxy cycled)
     grains=200,            # grains in the cell
     seed=1,                # random seed of the packing
     packingFriction=0.0,   # contact friction during compaction [deg] (0: dense; 30: loose)
@@ -66,7 +67,7 @@ else:
 p = float(table.pressure)
 if table.test == "cyclic":
     shape = (float(table.amplitude), int(table.cycles), int(table.stepsPerCycle))
-    res = elementtests.cyclic(cell, *shape, p, out=out, resume=True)
+    res = elementtests.cyclic(cell, *shape, p, out=out, resume=True, shear=table.shear)
 else:
     gem_test = elementtests.biaxial if table.test == "biaxial" else elementtests.undrained
     res = gem_test(cell, float(table.axialStrain), int(table.steps), p, out=out, resume=True)
@@ -76,8 +77,8 @@ if table.dem:
     csv = os.path.join(out, f"dem_{table.test}.csv")
     title = f"DEM {table.test}, {cell.n_grains} grains, {p / 1e6:g} MPa"
     if table.test == "cyclic":
-        d = dem.cyclic(cell, *shape, p, inertial_number=float(table.inertialNumber), out=csv)
-        elementtests.plot_cyclic(d["curve"], shape[2], csv[:-4] + ".png", title)
+        d = dem.cyclic(cell, *shape, p, inertial_number=float(table.inertialNumber), out=csv, shear=table.shear)
+        elementtests.plot_cyclic(d["curve"], shape[2], csv[:-4] + ".png", title, table.shear)
         elementtests.write_cycles(d["summary"]["cycles"], os.path.join(out, "dem_cyclic_cycles.csv"))
     elif table.test == "biaxial":
         from yade_fe2.commands.dem import plot_biaxial

@@ -1,5 +1,6 @@
-"""Strain-controlled cyclic undrained tests of one cell, GEM and YADE DEM: the strain path and
-the volume held, the elastic range against the exact tangent (no damping, no pore pressure),
+"""Strain-controlled cyclic undrained tests of one cell, GEM and YADE DEM, in axial and simple
+shear: the strain path and the volume held, the elastic range against the exact tangent (no
+damping, no pore pressure),
 the modulus falling and the damping rising with the amplitude, GEM against DEM on the same
 packing, a loose cell building pore pressure to the stop, the summary's loop figures on an
 analytic loop, resume, the command line and bad input."""
@@ -101,6 +102,33 @@ def test_gem_against_yade_dem_on_the_same_packing(dense, gem_dense):
         assert abs(cd["ru_end"] - cg["ru_end"]) < 0.002
 
 
+def test_cyclic_simple_shear_gem_against_exact_tangent_and_dem(dense):
+    """γxy cycled with the area held: exx = eyy (of second order), the elastic range's modulus is
+    the exact tangent's C_xyxy (not the pure-shear modulus: the cell is anisotropic), and GEM
+    and DEM agree on the loops at ±0.1 %."""
+    elastic = elementtests.cyclic(dense, amplitude=1e-6, cycles=1, steps_per_cycle=8, shear="simple")
+    s, c = elastic["summary"], elastic["curve"]
+    assert s["shear_modulus_tangent"] == pytest.approx(elastic["gem"].copy().trial(np.zeros(3)).tangent[2, 2])
+    assert s["cycles"][0]["shear_modulus"] == pytest.approx(s["shear_modulus_tangent"], rel=1e-6)
+    assert abs(s["cycles"][0]["damping_ratio"]) < 1e-6
+    g = elementtests.cyclic(dense, amplitude=1e-3, cycles=2, steps_per_cycle=40, shear="simple")
+    gc = g["curve"]
+    assert np.max(np.abs(gc["ev"])) < 1e-12 and np.array_equal(gc["exx"], gc["eyy"])
+    assert gc["exx"][-1] == pytest.approx(80 * (1e-4) ** 2 / 8, rel=1e-6)  # Δγ²/8 a step holds the area
+    np.testing.assert_allclose(gc["gxy"], curves.cyclic_path(1e-3, 2, 40, "simple"), rtol=0, atol=1e-15)
+    d = dem.cyclic(dense, amplitude=1e-3, cycles=2, points_per_cycle=40, inertial_number=1e-4, shear="simple")
+    assert np.max(np.abs(d["curve"]["ev"])) < 1e-6 and np.max(np.abs(d["curve"]["gxy"] - gc["gxy"])) < 2e-6
+    assert np.max(np.abs(d["curve"]["sxy"] - gc["sxy"])) < 0.02 * np.max(np.abs(gc["sxy"]))
+    for cg, cd in zip(g["summary"]["cycles"], d["summary"]["cycles"]):
+        assert cd["shear_modulus"] == pytest.approx(cg["shear_modulus"], rel=0.01)
+        assert cd["damping_ratio"] == pytest.approx(cg["damping_ratio"], rel=0.1)
+    assert g["summary"]["cycles"][0]["damping_ratio"] > 0.001
+    with pytest.raises(InputError, match="shear must be one of"):
+        elementtests.cyclic(dense, shear="torsion")
+    with pytest.raises(InputError, match="shear must be one of"):
+        dem.cyclic(dense, shear="torsion")
+
+
 def test_loose_cell_builds_pore_pressure_to_the_stop(loose50, tmp_path):
     """At ±0.4 % the loose cell contracts cycle after cycle in both solvers; with the stop at
     p <= 50 % of p0 both tests end early, there, and without the stop GEM goes on."""
@@ -160,8 +188,8 @@ def test_cli_cell_and_dem_cyclic(dense, tmp_path):
     path = str(tmp_path / "cell.npz")
     dense.save(path)
     out = {}
-    for tool, extra in (("cell", ["--steps-per-cycle", "16", "--quiet"]),
-                        ("dem", ["--points-per-cycle", "16", "--inertial-number", "4e-4"])):
+    for tool, extra in (("cell", ["--steps-per-cycle", "16", "--quiet", "--shear", "simple"]),
+                        ("dem", ["--points-per-cycle", "16", "--inertial-number", "4e-4", "--shear", "simple"])):
         p = subprocess.run([sys.executable, "-m", "yade_fe2", tool, "cyclic", "--cell", path, "--amplitude", "5e-4",
                             "--cycles", "2", "--pressure", "2e5", "--out", str(tmp_path / tool), "--json", *extra],
                            capture_output=True, text=True, timeout=300)
@@ -171,7 +199,7 @@ def test_cli_cell_and_dem_cyclic(dense, tmp_path):
         assert (tmp_path / tool / f"{name}_cyclic.png").stat().st_size > 0
         assert len((tmp_path / tool / f"{name}_cyclic_cycles.csv").read_text().splitlines()) == 3
     for s in out.values():
-        assert s["initial_p"] == pytest.approx(2e5, rel=2e-3) and s["cycles_done"] == 2
+        assert s["initial_p"] == pytest.approx(2e5, rel=2e-3) and s["cycles_done"] == 2 and s["shear"] == "simple"
     assert out["dem"]["cycles"][1]["shear_modulus"] == pytest.approx(out["cell"]["cycles"][1]["shear_modulus"], rel=0.02)
     p = subprocess.run([sys.executable, "-m", "yade_fe2", "cell", "cyclic", "--cell", path, "--steps-per-cycle", "6",
                         "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=120)

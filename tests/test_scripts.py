@@ -86,9 +86,9 @@ def test_fe2_footing_batch_runs_one_job_a_line(tmp_path):
 
 def test_cell_tests_batch_gem_and_dem_drained_undrained_and_cyclic(tmp_path):
     out = tmp_path / "tests"
-    head = "description test grains steps axialStrain amplitude cycles stepsPerCycle dem inertialNumber outDir\n"
-    yade_batch(tmp_path, head + "".join(f"{n} '{t}' 30 4 0.004 5e-4 2 8 True 1e-3 '{out}'\n"
-                                        for n, t in (("d", "biaxial"), ("u", "undrained"), ("c", "cyclic"))),
+    head = "description test shear grains steps axialStrain amplitude cycles stepsPerCycle dem inertialNumber outDir\n"
+    yade_batch(tmp_path, head + "".join(f"{n} '{t}' '{sh}' 30 4 0.004 5e-4 2 8 True 1e-3 '{out}'\n" for n, t, sh in
+                                        (("d", "biaxial", "axial"), ("u", "undrained", "axial"), ("c", "cyclic", "simple"))),
                "cell_tests.py")
     jobs = {}
     for name, test in (("d", "biaxial"), ("u", "undrained"), ("c", "cyclic")):
@@ -103,7 +103,7 @@ def test_cell_tests_batch_gem_and_dem_drained_undrained_and_cyclic(tmp_path):
     # the same packing (seed 1), the same initial stiffness by GEM and DEM within a few percent
     assert d["dem"]["young"] == pytest.approx(d["gem"]["young"], rel=0.1)
     assert u["dem"]["shear_modulus"] == pytest.approx(u["gem"]["shear_modulus"], rel=0.1)
-    assert c["gem"]["cycles_done"] == c["dem"]["cycles_done"] == 2
+    assert c["gem"]["cycles_done"] == c["dem"]["cycles_done"] == 2 and c["gem"]["shear"] == c["dem"]["shear"] == "simple"
     assert c["dem"]["cycles"][1]["shear_modulus"] == pytest.approx(c["gem"]["cycles"][1]["shear_modulus"], rel=0.05)
     for name in ("gem_cyclic_cycles.csv", "dem_cyclic_cycles.csv"):
         assert len((out / "c" / name).read_text().splitlines()) == 3

@@ -198,28 +198,44 @@ def undrained_summary(curve, fit_strain=2.5e-4, liquefied_ratio=0.05):
     }
 
 
-def cyclic_path(amplitude, cycles, steps_per_cycle):
-    """The ``ε_yy`` of the rows of a strain-controlled cyclic test: a triangular wave of
-    ``amplitude`` (> 0) starting in compression, 0 → -amplitude → +amplitude → 0 per cycle,
-    ``steps_per_cycle`` (a multiple of 4) equal steps per cycle; ``cycles * steps_per_cycle + 1``
-    values from 0."""
+#: The shear modes of a cyclic test: ``"axial"`` cycles ``ε_yy`` with the area held (pure
+#: shear, the 2D cyclic triaxial test), ``"simple"`` cycles ``γ_xy`` with ``ε_xx = ε_yy`` held
+#: so that the area stays (cyclic simple shear).
+CYCLIC_SHEARS = ("axial", "simple")
+
+
+def cyclic_path(amplitude, cycles, steps_per_cycle, shear="axial"):
+    """The driven strain of the rows of a strain-controlled cyclic test: a triangular wave of
+    ``amplitude`` (> 0), ``steps_per_cycle`` (a multiple of 4) equal steps per cycle,
+    ``cycles * steps_per_cycle + 1`` values from 0. ``shear="axial"``: ``ε_yy``, compression first
+    (0 → -amplitude → +amplitude → 0); ``"simple"``: ``γ_xy``, positive first."""
     quarter = steps_per_cycle // 4
     t = np.arange(cycles * steps_per_cycle + 1) % steps_per_cycle / quarter  # 0..4 within a cycle
     wave = np.where(t <= 1, t, np.where(t <= 3, 2.0 - t, t - 4.0))
-    return -amplitude * wave
+    return (-amplitude if shear == "axial" else amplitude) * wave
 
 
-def cyclic_summary(curve, steps_per_cycle, liquefied_ratio=0.05):
+def cyclic_shear(curve, shear="axial"):
+    """The shear stress and strain of a cyclic test's loops: ``τ = (σxx - σyy)/2`` and
+    ``γ = εxx - εyy`` (since the first row) for ``shear="axial"`` (both positive in axial
+    compression), ``τ = σxy`` and ``γ = γxy`` for ``"simple"``."""
+    if shear == "axial":
+        return (0.5 * (curve["sxx"] - curve["syy"]),
+                (curve["exx"] - curve["exx"][0]) - (curve["eyy"] - curve["eyy"][0]))
+    return np.asarray(curve["sxy"], float), curve["gxy"] - curve["gxy"][0]
+
+
+def cyclic_summary(curve, steps_per_cycle, liquefied_ratio=0.05, shear="axial"):
     """Figures of a strain-controlled cyclic undrained (constant-volume) curve, rows on
     :func:`cyclic_path` (its first ``steps_per_cycle + 1`` rows the first cycle, and so on).
 
-    With ``τ = (σxx - σyy)/2`` and ``γ = εxx - εyy`` (both positive in axial compression), the
-    work of a cycle per unit area is the area of its loop ``∮ τ dγ`` (at constant volume
-    ``σ:dε = τ dγ``). Per complete cycle: the amplitudes ``τ_a = (τmax - τmin)/2`` and ``γ_a``,
-    the secant shear modulus ``G = τ_a/γ_a``, the damping ratio ``D = ∮ τ dγ / (4π W)`` with
-    ``W = τ_a γ_a / 2``, and the pore pressure ratio ``r_u = 1 - p/p0`` at its end (for dry
-    grains, the pore pressure of the saturated soil with incompressible grains and water).
-    The cell is liquefied once ``p <= liquefied_ratio × p0`` (``r_u`` 0.95 by default).
+    With τ and γ of :func:`cyclic_shear`, the work of a cycle per unit area is the area of its
+    loop ``∮ τ dγ`` (at constant volume ``σ:dε = τ dγ``). Per complete cycle: the amplitudes
+    ``τ_a = (τmax - τmin)/2`` and ``γ_a``, the secant shear modulus ``G = τ_a/γ_a``, the damping
+    ratio ``D = ∮ τ dγ / (4π W)`` with ``W = τ_a γ_a / 2``, and the pore pressure ratio
+    ``r_u = 1 - p/p0`` at its end (for dry grains, the pore pressure of the saturated soil with
+    incompressible grains and water). The cell is liquefied once ``p <= liquefied_ratio × p0``
+    (``r_u`` 0.95 by default).
 
     Returns
     -------
@@ -232,8 +248,7 @@ def cyclic_summary(curve, steps_per_cycle, liquefied_ratio=0.05):
     """
     p = curve["p"]
     p0 = float(p[0])
-    tau = 0.5 * (curve["sxx"] - curve["syy"])
-    gamma = (curve["exx"] - curve["exx"][0]) - (curve["eyy"] - curve["eyy"][0])
+    tau, gamma = cyclic_shear(curve, shear)
     m = int(steps_per_cycle)
     rows = []
     for c in range((len(p) - 1) // m):

@@ -232,16 +232,18 @@ def undrained(cell, axial_strain=0.1, pressure=None, strain_rate=None, *, inerti
 
 def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, strain_rate=None, *,
            inertial_number=1e-4, damping=0.2, out=None, density=2650.0, dt=None, consolidation_tol=2e-3,
-           max_unbalanced=1e-2, stop_at_liquefaction=True, liquefied_ratio=0.05, progress=None):
+           max_unbalanced=1e-2, stop_at_liquefaction=True, liquefied_ratio=0.05, shear="axial", progress=None):
     """Strain-controlled cyclic undrained (constant-volume) biaxial test of ``cell`` with YADE's
     dynamic DEM, the counterpart of :func:`yade_fe2.elementtests.cyclic`: after an isotropic
     consolidation to ``pressure`` (default: the cell's mean stress), ``ε_yy`` follows the
     triangular wave of :func:`yade_fe2.curves.cyclic_path` (compression first) at a constant
     engineering rate, reversed at ±``amplitude``, with the velocity gradient ``diag(-L_yy, L_yy)``
-    (the area held, ``γ_xy = 0``). A row is written at each of the ``points_per_cycle`` (a
-    multiple of 4) points of a cycle, so that the curve overlays GEM's of as many steps per cycle;
-    the test stops at the first row with ``p <= liquefied_ratio × p0`` unless
-    ``stop_at_liquefaction`` is False.
+    (the area held, ``γ_xy = 0``); with ``shear="simple"`` (cyclic simple shear) ``γ_xy`` follows
+    it, positive first, driven by a symmetric velocity gradient with a zero diagonal (the rate,
+    and the inertial number, are then those of γxy). A row is written at each of the
+    ``points_per_cycle`` (a multiple of 4) points of a cycle, so that the curve overlays GEM's of
+    as many steps per cycle; the test stops at the first row with ``p <= liquefied_ratio × p0``
+    unless ``stop_at_liquefaction`` is False.
 
     Other parameters as :func:`biaxial`.
 
@@ -250,11 +252,14 @@ def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, 
     dict
         ``curve``, ``summary`` (the figures of :func:`yade_fe2.curves.cyclic_summary` plus
         ``wall_time``, ``record_time``, ``dem_steps``, ``dt``, ``strain_rate``,
-        ``inertial_number``, ``pressure``, ``amplitude``, ``max_shear_stress``, ``n_grains``) and
+        ``inertial_number``, ``pressure``, ``amplitude``, ``shear``, ``max_shear_stress`` (max
+        ``|σxy|/p0``, of the axial shear only), ``n_grains``) and
         ``path``.
     """
+    if shear not in curves.CYCLIC_SHEARS:
+        raise InputError(f"shear must be one of {', '.join(map(repr, curves.CYCLIC_SHEARS))}, got {shear!r}")
     if not (isinstance(amplitude, (int, float)) and 0 < amplitude <= 0.05):
-        raise InputError(f"amplitude (of the axial strain) must be in (0, 0.05], got {amplitude!r}")
+        raise InputError(f"amplitude (of the driven strain) must be in (0, 0.05], got {amplitude!r}")
     for name, v in (("cycles", cycles), ("points_per_cycle", points_per_cycle)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):
             raise InputError(f"{name} must be an integer >= 1, got {v!r}")
@@ -263,26 +268,30 @@ def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, 
     if not (0 < liquefied_ratio < 1):
         raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
     pressure = _mean_pressure(cell, pressure)
-    res = _element_test(cell, curves.cyclic_path(amplitude, cycles, points_per_cycle), pressure, strain_rate, True,
-                        inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,
+    res = _element_test(cell, curves.cyclic_path(amplitude, cycles, points_per_cycle, shear), pressure, strain_rate,
+                        True, inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,
                         servo_interval=10, servo_tau=None, consolidation_tol=consolidation_tol,
                         max_unbalanced=max_unbalanced, progress=progress,
-                        stop_ratio=liquefied_ratio if stop_at_liquefaction else None)
+                        stop_ratio=liquefied_ratio if stop_at_liquefaction else None, shear=shear == "simple")
     c = res["curve"]
-    res["summary"].update(curves.cyclic_summary(c, points_per_cycle, liquefied_ratio), pressure=float(pressure),
+    res["summary"].update(curves.cyclic_summary(c, points_per_cycle, liquefied_ratio, shear), pressure=float(pressure),
                           amplitude=float(amplitude), cycles_asked=int(cycles), steps_per_cycle=int(points_per_cycle),
+                          shear=shear,
                           stopped_at_liquefaction=bool(stop_at_liquefaction and c["p"][-1] <= liquefied_ratio * c["p"][0]))
     return res
 
 
 def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_number, damping, out, density, dt,
-                  servo_interval, servo_tau, consolidation_tol, max_unbalanced, progress, stop_ratio=None):
+                  servo_interval, servo_tau, consolidation_tol, max_unbalanced, progress, stop_ratio=None,
+                  shear=False):
     """The DEM loop of :func:`biaxial` (σ_xx and σ_xy held by the servo at ``-s3`` and 0), of
     :func:`undrained` and :func:`cyclic` (``constant_volume``: ``L_xx = -L_yy``, ``L_xy = 0``, no
     servo), after an isotropic consolidation to ``s3``: ``ε_yy`` is driven at the constant
     engineering rate ``strain_rate`` through the row ``targets`` (from 0, reversing where they
-    turn), a row written at each. With ``stop_ratio`` the test ends at the first row with
-    ``p <= stop_ratio × p0``, p0 the first row's. The caller adds its test's figures to the summary."""
+    turn), a row written at each. With ``shear`` (constant volume only) ``γ_xy`` is driven in
+    its place by the symmetric ``L_xy = L_yx``, the diagonal zero (simple shear without spin; the
+    area changes at second order in the step's increment). With ``stop_ratio`` the test ends at
+    the first row with ``p <= stop_ratio × p0``, p0 the first row's. The caller adds its test's figures to the summary."""
     from . import packing, yadeio
 
     _validate(cell, s3, strain_rate, inertial_number, damping, servo_interval, density)
@@ -329,7 +338,8 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
         while True:
             F = deformation()
             eyy = F[1, 1] - 1.0
-            if heading[k] * (targets[k] - eyy) <= 1e-12:
+            driven = eyy if not shear else F[0, 1] + F[1, 0]
+            if heading[k] * (targets[k] - driven) <= 1e-12:
                 t_row = time.perf_counter()
                 snap = yadeio.cell_from_scene(material=cell.material)
                 stress = structure.love_stress(snap)
@@ -358,7 +368,7 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
                 if k == len(targets) or (stop_ratio is not None and row["p"] <= stop_ratio * rows[0]["p"]):
                     break
             # steps to the next record (never past it), at most servo_interval
-            dstrain = heading[k] * (targets[k] - eyy)
+            dstrain = heading[k] * (targets[k] - driven)
             ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
             n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
             if not constant_volume:  # the servo on σxx, σxy
@@ -367,8 +377,11 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
                     rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * (n * dt)
                 e_prev = e
             ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
-            lyy = heading[k] * ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
-            exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
+            if shear:  # a constant rate of γxy = Fxy + Fyx, whose rate is Lxy (Fxx + Fyy)
+                lyy, exx, exy = 0.0, 0.0, heading[k] * ramp * strain_rate / (F[0, 0] + F[1, 1])
+            else:
+                lyy = heading[k] * ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
+                exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
             O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, lyy, 0, 0, 0, 0)
             yadeio.run_steps(n)
             steps += n
@@ -386,7 +399,9 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
         "inertial_number": float(inertial_number),
         "n_grains": int(cell.n_grains),
     }
-    if constant_volume:
+    if shear:
+        pass  # σxy is the driven shear's stress
+    elif constant_volume:
         summary["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / s3)
     else:
         summary.update(max_lateral_error=float(np.max(np.abs(curve["sxx"] + s3)) / s3),

@@ -8,8 +8,9 @@
 - :func:`undrained`: undrained (constant-volume) biaxial compression, ``ε_yy`` driven
   compressive with the cell's area held and ``γ_xy = 0``, from the isotropic state p0: the
   effective stress path of an undrained test (dry grains; incompressible grains and water).
-- :func:`cyclic`: the same constant-volume control with ``ε_yy`` cycled (strain-controlled cyclic
-  undrained test): shear modulus, damping and pore pressure cycle by cycle, cyclic liquefaction.
+- :func:`cyclic`: the same constant-volume control with ``ε_yy`` cycled, or ``γ_xy`` (cyclic simple
+  shear; strain-controlled cyclic undrained tests): shear modulus, damping and pore pressure
+  cycle by cycle, cyclic liquefaction.
 
 Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
 :func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
@@ -702,11 +703,16 @@ class _Cyclic(_ConstantVolume, _Test):
     name = "cyclic"
 
     def __init__(self, cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
-                 stop_at_liquefaction, liquefied_ratio):
+                 stop_at_liquefaction, liquefied_ratio, shear):
         _check_cell(cell)
+        if shear not in curves.CYCLIC_SHEARS:
+            raise InputError(f"shear must be one of {', '.join(map(repr, curves.CYCLIC_SHEARS))} (εyy cycled with the "
+                             f"area held, or γxy cycled: simple shear), got {shear!r}")
+        self.shear = shear
+        self.driven = "axial strain εyy" if shear == "axial" else "shear strain γxy"
         if isinstance(amplitude, bool) or not isinstance(amplitude, (int, float, np.floating)) or not (
                 math.isfinite(amplitude) and 0 < amplitude <= 0.05):
-            raise InputError(f"amplitude (of the axial strain) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
+            raise InputError(f"amplitude (of the {self.driven}) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
         _check_steps(cycles, "cycles")
         _check_steps(steps_per_cycle, "steps_per_cycle")
         if steps_per_cycle % 4:
@@ -719,22 +725,33 @@ class _Cyclic(_ConstantVolume, _Test):
         self.amplitude, self.cycles, self.per = float(amplitude), int(cycles), int(steps_per_cycle)
         self.steps = self.cycles * self.per
         self.stop, self.liquefied_ratio = bool(stop_at_liquefaction), float(liquefied_ratio)
-        self.path = curves.cyclic_path(self.amplitude, self.cycles, self.per)
+        self.path = curves.cyclic_path(self.amplitude, self.cycles, self.per, shear)
         super().__init__(cell, options, out, progress, resume,
                          {"amplitude": self.amplitude, "cycles": self.cycles, "steps_per_cycle": self.per,
                           "pressure": self.p, "stop_at_liquefaction": self.stop,
-                          "liquefied_ratio": self.liquefied_ratio})
+                          "liquefied_ratio": self.liquefied_ratio, "shear": shear})
         if self.files:
             self.files["cycles_csv"] = os.path.join(out, "gem_cyclic_cycles.csv")
 
     def prepare(self, gem):
         return _consolidation(gem, [-self.p, -self.p, 0.0], None, "cyclic test")
 
+    def initial_figures(self, gem):
+        if self.shear == "axial":
+            return super().initial_figures(gem)
+        C = gem.copy().trial(np.zeros(3)).tangent
+        return {"shear_modulus_tangent": float(C[2, 2]), "initial_tangent": C.tolist()}
+
     def control(self, k, st):
-        return self.constant_volume(self.path[k] - self.path[k - 1])
+        d = self.path[k] - self.path[k - 1]
+        if self.shear == "axial":
+            return self.constant_volume(d)
+        # the cell's area scales by (1 + Δεxx)(1 + Δεyy) - Δγ²/4 in a step: held by Δεxx = Δεyy
+        a = math.sqrt(1.0 + 0.25 * d * d) - 1.0
+        return np.array([a, a, d]), (False, False, False), None
 
     def describe(self, k):
-        return (f"cycle {(k - 1) // self.per + 1}, axial strain {100 * self.path[k - 1]:+.4g} % -> "
+        return (f"cycle {(k - 1) // self.per + 1}, {self.driven} {100 * self.path[k - 1]:+.4g} % -> "
                 f"{100 * self.path[k]:+.4g} % at constant volume, p0 = {self.p:.6g} Pa")
 
     def after_step(self, k, result, st):
@@ -742,15 +759,16 @@ class _Cyclic(_ConstantVolume, _Test):
             st["done"] = True
 
     def summarize(self, curve, st):
-        s = curves.cyclic_summary(curve, self.per, self.liquefied_ratio)
+        s = curves.cyclic_summary(curve, self.per, self.liquefied_ratio, self.shear)
         s.update({"pressure": self.p, "amplitude": self.amplitude, "cycles_asked": self.cycles,
-                  "steps_per_cycle": self.per, "stopped_at_liquefaction": bool(st.get("done")),
-                  "max_shear_stress": float(np.max(np.abs(curve["sxy"])) / self.p)})
+                  "steps_per_cycle": self.per, "shear": self.shear, "stopped_at_liquefaction": bool(st.get("done"))})
+        if self.shear == "axial":
+            s["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / self.p)
         return s
 
     def plot(self, curve, path):
-        plot_cyclic(curve, self.per, path, f"GEM cyclic undrained, {self.cell.n_grains} grains, "
-                                           f"p0 = {self.p / 1e6:.4g} MPa, ±{100 * self.amplitude:.3g} %")
+        plot_cyclic(curve, self.per, path, f"GEM cyclic undrained ({self.shear} shear), {self.cell.n_grains} grains, "
+                                           f"p0 = {self.p / 1e6:.4g} MPa, ±{100 * self.amplitude:.3g} %", self.shear)
 
     def _finish(self, gem, st, resumed, error):
         out = super()._finish(gem, st, resumed, error)
@@ -778,21 +796,22 @@ def write_cycles(rows, path):
     os.replace(tmp, path)
 
 
-def plot_cyclic(curve, steps_per_cycle, path, title):
-    """PNG of a cyclic undrained curve (GEM's or DEM's): the loops τ–γ, the effective stress path
-    τ–p, and the pore pressure ratio r_u = 1 - p/p0 against the cycles."""
+def plot_cyclic(curve, steps_per_cycle, path, title, shear="axial"):
+    """PNG of a cyclic undrained curve (GEM's or DEM's): the loops τ–γ
+    (:func:`yade_fe2.curves.cyclic_shear`), the effective stress path τ–p, and the pore pressure
+    ratio r_u = 1 - p/p0 against the cycles."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tau = 0.5 * (curve["sxx"] - curve["syy"]) / 1e3
-    gamma = 100.0 * ((curve["exx"] - curve["exx"][0]) - (curve["eyy"] - curve["eyy"][0]))
+    tau, gamma = curves.cyclic_shear(curve, shear)
+    tau, gamma = tau / 1e3, 100.0 * gamma
     p = curve["p"]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 4.2))
     a1.plot(gamma, tau, "-", lw=0.9)
-    a1.set_xlabel("shear strain γ = εxx - εyy [%]")
-    a1.set_ylabel("shear stress τ = (σxx - σyy)/2 [kPa]")
+    a1.set_xlabel("shear strain " + ("γ = εxx - εyy" if shear == "axial" else "γxy") + " [%]")
+    a1.set_ylabel("shear stress " + ("τ = (σxx - σyy)/2" if shear == "axial" else "τ = σxy") + " [kPa]")
     a2.plot(p / 1e3, tau, "-", lw=0.9, color="C1")
     a2.set_xlabel("mean effective stress p [kPa]")
     a2.set_ylabel("τ [kPa]")
@@ -810,14 +829,16 @@ def plot_cyclic(curve, steps_per_cycle, path, title):
 
 
 def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, options=None, out=None,
-           progress=None, resume=False, *, stop_at_liquefaction=True, liquefied_ratio=0.05):
-    """Strain-controlled cyclic undrained (constant-volume) biaxial test of ``cell`` by GEM.
+           progress=None, resume=False, *, stop_at_liquefaction=True, liquefied_ratio=0.05, shear="axial"):
+    """Strain-controlled cyclic undrained (constant-volume) test of ``cell`` by GEM.
 
     The cell is first consolidated isotropically to ``σ = (-p0, -p0, 0)`` (not part of the
-    curve); then ``ε_yy`` follows a triangular wave of ``amplitude``, compression first
-    (0 → -a → +a → 0, :func:`yade_fe2.curves.cyclic_path`), in ``steps_per_cycle`` equal steps
-    per cycle, with the cell's area held exactly (as :func:`undrained`) and ``γ_xy = 0``. Every
-    step ends in static equilibrium. A contractive cell loses mean stress cycle after cycle
+    curve). With ``shear="axial"`` (the 2D cyclic triaxial test) ``ε_yy`` then follows a
+    triangular wave of ``amplitude``, compression first (0 → -a → +a → 0,
+    :func:`yade_fe2.curves.cyclic_path`), in ``steps_per_cycle`` equal steps per cycle, with the
+    cell's area held exactly (as :func:`undrained`) and ``γ_xy = 0``; with ``shear="simple"``
+    (cyclic simple shear) ``γ_xy`` follows it, positive first, with ``Δε_xx = Δε_yy`` of second
+    order that hold the area exactly. Every step ends in static equilibrium. A contractive cell loses mean stress cycle after cycle
     (cyclic liquefaction); the test stops at the first row with ``p <= liquefied_ratio × p0``
     unless ``stop_at_liquefaction`` is False.
 
@@ -827,7 +848,7 @@ def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, o
         As :func:`biaxial` (the files are ``gem_cyclic.*``, and ``gem_cyclic_cycles.csv``: one
         row per complete cycle, :data:`CYCLE_COLUMNS`).
     amplitude : float
-        Axial strain amplitude, in (0, 0.05].
+        Amplitude of the driven strain (``-ε_yy`` or ``γ_xy``), in (0, 0.05].
     cycles : int
         Number of cycles.
     steps_per_cycle : int
@@ -841,10 +862,11 @@ def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, o
         As :func:`biaxial`; the summary has the figures of :func:`yade_fe2.curves.cyclic_summary`
         (per cycle: shear stress amplitude, cyclic stress ratio, secant shear modulus, damping
         ratio, pore pressure ratio; the cycle of liquefaction), plus ``shear_modulus_tangent``
-        (the exact initial tangent's, the small-strain G_max) and ``stopped_at_liquefaction``.
+        (the exact initial tangent's for that shear, the small-strain G_max) and
+        ``stopped_at_liquefaction``.
     """
     return _Cyclic(cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
-                   stop_at_liquefaction, liquefied_ratio).run()
+                   stop_at_liquefaction, liquefied_ratio, shear).run()
 
 
 # -- consolidation ----------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ Examples::
     yade-fe2 cell consolidate --cell cell.npz --pressure 3e5 --save-cell cell300.npz
     yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
     yade-fe2 cell undrained --cell cell.npz --axial-strain 0.05 --steps 50 --pressure 2e5
-    yade-fe2 cell cyclic --cell cell.npz --amplitude 1e-3 --cycles 10 --steps-per-cycle 40
+    yade-fe2 cell cyclic --cell cell.npz --amplitude 1e-3 --cycles 10 --steps-per-cycle 40 [--shear simple]
     yade-fe2 cell micro out/cells/point_00007_step_0009.npz out/cells/point_00007_step_0010.npz --out micro.png
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
@@ -60,10 +60,10 @@ def add_parser(sub):
     u.add_argument("--pressure", type=float, default=None, metavar="PA",
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
     u.set_defaults(run=run_undrained)
-    y = csub.add_parser("cyclic", help="cyclic undrained (constant-volume) biaxial test: εyy cycled, area held",
-                        description="Strain-controlled cyclic undrained biaxial test by GEM: isotropic consolidation "
-                        "to p0, then εyy cycled 0 -> -a -> +a -> 0 with the cell's area held and γxy = 0, every step "
-                        "in static equilibrium; shear modulus, damping and pore pressure ratio cycle by cycle "
+    y = csub.add_parser("cyclic", help="cyclic undrained (constant-volume) test: εyy (or γxy) cycled, area held",
+                        description="Strain-controlled cyclic undrained test by GEM: isotropic consolidation "
+                        "to p0, then εyy cycled 0 -> -a -> +a -> 0 with the cell's area held and γxy = 0 (or, with "
+                        "--shear simple, γxy cycled at constant area), every step in static equilibrium; shear modulus, damping and pore pressure ratio cycle by cycle "
                         "(gem_cyclic_cycles.csv), cyclic liquefaction.")
     _common(y, None, steps=False)
     cyclic_options(y, "--steps-per-cycle", "GEM steps per cycle")
@@ -191,10 +191,10 @@ def run_cyclic(args):
     cell, options = _setup(args)
     res = elementtests.cyclic(cell, args.amplitude, args.cycles, args.steps_per_cycle, args.pressure, options,
                               args.out, _progress(args, "gem cyclic"), args.resume,
-                              stop_at_liquefaction=not args.no_stop)
+                              stop_at_liquefaction=not args.no_stop, shear=args.shear)
     s = res["summary"]
     if not args.json:
-        print(f"GEM cyclic undrained of {s['n_grains']} grains, ±{args.amplitude:g} axial strain, "
+        print(f"GEM cyclic undrained ({args.shear} shear) of {s['n_grains']} grains, ±{args.amplitude:g}, "
               f"{args.steps_per_cycle} steps per cycle: " + _solver_work(s))
         print(f"  {cyclic_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
               f"-> {res['files']['csv']}, {res['files']['cycles_csv']}")

@@ -41,10 +41,11 @@ def add_parser(sub):
     _pressure(u)
     u.set_defaults(run=run_undrained)
     c = dsub.add_parser(
-        "cyclic", help="cyclic undrained (constant-volume) biaxial test: εyy cycled, area held",
-        description="Strain-controlled cyclic undrained biaxial test of a cell with YADE's dynamic DEM: "
+        "cyclic", help="cyclic undrained (constant-volume) test: εyy (or γxy) cycled, area held",
+        description="Strain-controlled cyclic undrained test of a cell with YADE's dynamic DEM: "
         "isotropic consolidation to p0, then εyy cycled 0 -> -a -> +a -> 0 at a constant rate with the area "
-        "held and γxy = 0; shear modulus, damping and pore pressure ratio cycle by cycle.",
+        "held and γxy = 0 (or, with --shear simple, γxy cycled at constant area); shear modulus, damping and "
+        "pore pressure ratio cycle by cycle.",
     )
     _common(c)
     cyclic_options(c, "--points-per-cycle", "rows of the curve per cycle")
@@ -76,7 +77,11 @@ def _pressure(p):
 def cyclic_options(p, per, per_help):
     """The options of a cyclic test (GEM's ``cell cyclic``, DEM's ``dem cyclic``); ``per`` names
     the points per cycle (``--steps-per-cycle``, ``--points-per-cycle``)."""
-    p.add_argument("--amplitude", type=float, default=1e-3, help="axial strain amplitude (default 1e-3)")
+    p.add_argument("--shear", choices=("axial", "simple"), default="axial",
+                   help="axial: εyy cycled with the area held (the 2D cyclic triaxial test); simple: γxy cycled "
+                   "(cyclic simple shear) (default axial)")
+    p.add_argument("--amplitude", type=float, default=1e-3,
+                   help="amplitude of the driven strain, -εyy or γxy (default 1e-3)")
     p.add_argument("--cycles", type=int, default=10, help="number of cycles (default 10)")
     p.add_argument(per, type=int, default=40, help=f"{per_help}, a multiple of 4 (default 40)")
     p.add_argument("--no-stop", action="store_true",
@@ -166,14 +171,14 @@ def run_cyclic(args):
     cell, csv, png, path = _prepare(args, "cyclic")
     res = dem.cyclic(cell, amplitude=args.amplitude, cycles=args.cycles, points_per_cycle=args.points_per_cycle,
                      pressure=args.pressure, strain_rate=args.strain_rate, inertial_number=args.inertial_number,
-                     damping=args.damping, stop_at_liquefaction=not args.no_stop, out=csv)
+                     damping=args.damping, stop_at_liquefaction=not args.no_stop, shear=args.shear, out=csv)
     s = res["summary"]
     cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
     write_cycles(s["cycles"], cycles_csv)
-    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM cyclic undrained, {cell.n_grains} grains, "
-                f"p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %")
+    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM cyclic undrained ({args.shear} shear), "
+                f"{cell.n_grains} grains, p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %", args.shear)
     if not args.json:
-        print(f"DEM cyclic undrained of {cell.n_grains} grains, ±{args.amplitude:g} axial strain: "
+        print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, ±{args.amplitude:g}: "
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print("  " + cyclic_line(s) + f"  -> {csv}, {cycles_csv}, {png}")
     return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
