@@ -14,6 +14,7 @@ numbers 1e-4 and 2.5e-5):
   tangent's (G/G_max) and the damping ratio against the shear strain amplitude
   ``γ_a = ε_xx - ε_yy`` (about twice the axial one), the degradation curves of soil dynamics,
   and the pore pressure ratio ``r_u = 1 - p/p0`` they build;
+- the same dense cells in *simple shear* (γxy cycled at twice those amplitudes, the same γa);
 - *loose* 200-grain cells (packed with contact friction 30°, then 25°: those of
   ``undrained_study.py``), up to 20 cycles at each amplitude of :data:`LOOSE_AMPLITUDES`,
   stopped at liquefaction (``p <= 5 %`` of p0): ``r_u`` cycle by cycle and the cycles to
@@ -24,7 +25,7 @@ counterpart of DEM's rate: the loose one with 80, 160 and 320 steps per cycle
 (:data:`LOOSE_STEPS`), the dense one with 80 and 160 at :data:`DENSE_STEP_AMPLITUDES`. ``--quick``: 50-grain cells, seed 1, two amplitudes, fewer cycles and
 16 steps per cycle, DEM at 1e-4 only. Writes ``validation/results/cyclic_study[_quick]/``:
 ``table.md``, ``table.json``, ``degradation.png``, ``pore_pressure.png``, the loops of seed 1
-(``loops_dense.png``, ``loops_loose.png``) and each run's per-cycle CSV. Runs are cached in
+(``loops_dense.png``, ``loops_simple.png``, ``loops_loose.png``) and each run's per-cycle CSV. Runs are cached in
 validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
@@ -49,20 +50,20 @@ DENSE_STEP_AMPLITUDES = (1e-3, 3e-3)
 P0 = 2e5
 
 
-def run_gem(cell, tag, amplitude, cycles, per, work):
+def run_gem(cell, tag, amplitude, cycles, per, work, shear="axial"):
     from yade_fe2 import elementtests
 
     C.log(f"GEM {tag}: {cycles} cycles of ±{100 * amplitude:g} % in {per} steps each ...")
-    return C.element_test(elementtests.cyclic, cell, amplitude, cycles, per, pressure=P0, resume=True,
+    return C.element_test(elementtests.cyclic, cell, amplitude, cycles, per, pressure=P0, resume=True, shear=shear,
                           out=os.path.join(work, f"gem_{tag}_a{amplitude:g}_c{cycles}_{per}"))
 
 
-def run_dem(cell, tag, amplitude, cycles, per, inertial_number, work):
+def run_dem(cell, tag, amplitude, cycles, per, inertial_number, work, shear="axial"):
     from yade_fe2 import dem
 
     def compute():
         C.log(f"DEM {tag}: {cycles} cycles of ±{100 * amplitude:g} % at I = {inertial_number:g} ...")
-        res = dem.cyclic(cell, amplitude, cycles, per, pressure=P0, inertial_number=inertial_number)
+        res = dem.cyclic(cell, amplitude, cycles, per, pressure=P0, inertial_number=inertial_number, shear=shear)
         return {"curve": res["curve"], "summary": res["summary"], "failure": None}
 
     return C.cached_run(os.path.join(work, f"dem_{tag}_a{amplitude:g}_c{cycles}_{per}_I{inertial_number:g}.pkl"),
@@ -94,12 +95,16 @@ def plot_degradation(dense, path, title):
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.3))
-    for (seed, label), rows in sorted(dense.items()):
+    for (kind, seed, label), rows in sorted(dense.items()):
         ga = [100 * r["gamma_amplitude"] for r in rows]
         style = "o-" if label == "GEM" else ("s--" if "0.0001" in label else "^:")
         color = f"C{seed - 1}" if label == "GEM" else "k"
-        a1.semilogx(ga, [r["g_ratio_first"] for r in rows], style, color=color, ms=4, lw=1, label=f"seed {seed} {label}")
-        a2.semilogx(ga, [100 * r["damping_first"] for r in rows], style, color=color, ms=4, lw=1)
+        kw = dict(ms=4, lw=1)
+        if kind == "simple":  # open markers, purple (GEM) or grey (DEM)
+            color, kw["mfc"] = ("C4" if label == "GEM" else "0.4"), "none"
+        a1.semilogx(ga, [r["g_ratio_first"] for r in rows], style, color=color,
+                    label=f"{'simple shear, ' if kind == 'simple' else ''}seed {seed} {label}", **kw)
+        a2.semilogx(ga, [100 * r["damping_first"] for r in rows], style, color=color, **kw)
     a1.set_xlabel("shear strain amplitude γa [%]")
     a1.set_ylabel("G / G_max (first cycle)")
     a1.set_ylim(0, 1.05)
@@ -145,21 +150,22 @@ def plot_pore_pressure(loose, path, title):
     plt.close(fig)
 
 
-def plot_loops(runs, per, path, title):
+def plot_loops(runs, path, title, shear):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from yade_fe2.curves import cyclic_shear
+
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.3))
     for k, (label, run) in enumerate(runs.items()):
         c = run["curve"]
-        tau = 0.5 * (c["sxx"] - c["syy"]) / 1e3
-        gamma = 100 * ((c["exx"] - c["exx"][0]) - (c["eyy"] - c["eyy"][0]))
-        a1.plot(gamma, tau, "-", color=f"C{k}", lw=0.9, label=label)
-        a2.plot(c["p"] / 1e3, tau, "-", color=f"C{k}", lw=0.9)
-    a1.set_xlabel("shear strain γ = εxx - εyy [%]")
-    a1.set_ylabel("τ = (σxx - σyy)/2 [kPa]")
+        tau, gamma = cyclic_shear(c, shear)
+        a1.plot(100 * gamma, tau / 1e3, "-", color=f"C{k}", lw=0.9, label=label)
+        a2.plot(c["p"] / 1e3, tau / 1e3, "-", color=f"C{k}", lw=0.9)
+    a1.set_xlabel("shear strain " + ("γ = εxx - εyy" if shear == "axial" else "γxy") + " [%]")
+    a1.set_ylabel(("τ = (σxx - σyy)/2" if shear == "axial" else "τ = σxy") + " [kPa]")
     a2.set_xlabel("mean effective stress p [kPa]")
     a2.set_ylabel("τ [kPa]")
     a2.set_xlim(left=0)
@@ -194,20 +200,22 @@ def main(argv=None):
 
     from yade_fe2.elementtests import write_cycles
 
-    dense, loose, table, loops = {}, {}, [], {"dense": {}, "loose": {}}
+    dense, loose, table, loops = {}, {}, [], {"dense": {}, "simple": {}, "loose": {}}
     g0 = {}
-    for kind, amps, ncyc in (("dense", amplitudes, cycles), ("loose", loose_amplitudes, loose_cycles)):
+    studies = (("dense", amplitudes, cycles, "axial"), ("simple", [2 * a for a in amplitudes], cycles, "simple"),
+               ("loose", loose_amplitudes, loose_cycles, "axial"))
+    for kind, amps, ncyc, shear in studies:
         for seed in seeds:
-            cell = C.cached_cell(n, seed) if kind == "dense" else loose_cell(n, seed, loose_work)
+            cell = loose_cell(n, seed, loose_work) if kind == "loose" else C.cached_cell(n, seed)
             tag = f"{kind}_s{seed}_n{n}"
             for a in amps:
-                by = {"GEM": (run_gem(cell, tag, a, ncyc, per, work), per)}
+                by = {"GEM": (run_gem(cell, tag, a, ncyc, per, work, shear), per)}
                 g0[(kind, seed)] = by["GEM"][0]["summary"]["shear_modulus_tangent"]
                 if seed == 1:
                     for rate in rates:
-                        by[f"DEM I = {rate:g}"] = (run_dem(cell, tag, a, ncyc, per, rate, dem_work), per)
+                        by[f"DEM I = {rate:g}"] = (run_dem(cell, tag, a, ncyc, per, rate, dem_work, shear), per)
                     finer = () if q else (LOOSE_STEPS[1:] if kind == "loose" else
-                                          (80, 160) if a in DENSE_STEP_AMPLITUDES else ())
+                                          (80, 160) if kind == "dense" and a in DENSE_STEP_AMPLITUDES else ())
                     for steps in finer:
                         by[f"GEM {steps} steps/cycle"] = (run_gem(cell, tag, a, ncyc, steps, work), steps)
                 for label, (run, steps) in by.items():
@@ -216,21 +224,22 @@ def main(argv=None):
                                       failure=run["failure"]))
                     write_cycles(run["summary"]["cycles"], os.path.join(
                         results, f"{tag}_a{a:g}_{label.replace(' ', '').replace('=', '').replace('/', '')}_cycles.csv"))
-                    if kind == "dense" and steps == per:
-                        dense.setdefault((seed, label), []).append(f)
+                    if kind != "loose" and steps == per:
+                        dense.setdefault((kind, seed, label), []).append(f)
                     else:
                         loose[(seed, label, a)] = (run, steps)
-                    if seed == 1 and a == (1e-3 if kind == "dense" else amps[-1]) and steps == per:
+                    if seed == 1 and a == {"dense": 1e-3, "simple": 2e-3}.get(kind, amps[-1]) and steps == per:
                         loops[kind][f"{label}, ±{100 * a:g} %"] = run
 
     plot_degradation(dense, os.path.join(results, "degradation.png"),
-                     f"Dense {n}-grain cells, p0 = 0.2 MPa: GEM (colours), DEM seed 1 (black)")
+                     f"Dense {n}-grain cells, p0 = 0.2 MPa: GEM (colours), DEM seed 1 (black); open: simple shear")
     plot_pore_pressure(loose, os.path.join(results, "pore_pressure.png"),
                        f"Loose {n}-grain cells: pore pressure ratio, GEM (colours; grey: finer steps) and DEM "
                        "seed 1 (black)")
-    for kind in ("dense", "loose"):
+    for kind, title in (("dense", "dense cell"), ("simple", "dense cell, simple shear"), ("loose", "loose cell")):
         if loops[kind]:
-            plot_loops(loops[kind], per, os.path.join(results, f"loops_{kind}.png"), f"{kind} cell, seed 1")
+            plot_loops(loops[kind], os.path.join(results, f"loops_{kind}.png"), f"{title}, seed 1",
+                       "simple" if kind == "simple" else "axial")
 
     # findings: GEM against the slowest DEM on the dense seed-1 cell, the threshold strain, liquefaction
     slow = f"DEM I = {rates[-1]:g}"
@@ -239,6 +248,11 @@ def main(argv=None):
              for r in table if r["kind"] == "dense" and r["seed"] == 1 and r["run"] == "GEM"]
     dg = [abs(d["g_ratio_first"] / g["g_ratio_first"] - 1) for g, d in pairs]
     dd = [(g["amplitude"], g["damping_first"], d["damping_first"]) for g, d in pairs]
+    simple = [(r, next(d for d in table if d["kind"] == "simple" and d["seed"] == 1 and d["run"] == slow
+                       and d["amplitude"] == r["amplitude"]))
+              for r in table if r["kind"] == "simple" and r["seed"] == 1 and r["run"] == "GEM"]
+    dg_simple = [abs(d["g_ratio_first"] / g["g_ratio_first"] - 1) for g, d in simple]
+    g_max = {kind: g0[(kind, 1)] for kind in ("dense", "simple") if (kind, 1) in g0}
     steps_check = [(a, r["steps_per_cycle"], r["g_ratio_first"] / g["g_ratio_first"] - 1,
                     r["damping_first"] / g["damping_first"] - 1)
                    for g, _ in pairs for a in [g["amplitude"]]
@@ -281,6 +295,16 @@ def main(argv=None):
              f"- Dense seed 1, GEM against DEM at I = {rates[-1]:g}: G/Gmax of the first cycle differs by "
              f"{100 * np.mean(dg):.2f} % on average (at most {100 * np.max(dg):.2f} %); the first cycle's damping "
              + ", ".join(f"±{100 * a:g} %: {100 * g:.3g} / {100 * d:.3g} %" for a, g, d in dd) + " (GEM / DEM).",
+             f"- Simple shear (γxy cycled at ±{', '.join(f'{200 * a:g}' for a in amplitudes)} %, the same γa as the "
+             f"axial tests): G_max (the exact tangent's) of seed 1 is {g_max['simple'] / 1e6:.2f} MPa against "
+             f"{g_max['dense'] / 1e6:.2f} MPa in axial (pure) shear, the cell's anisotropy; G/G_max of the first cycle "
+             + ", ".join(f"{g['g_ratio_first']:.3f}" for g, _ in simple) + " (axial: "
+             + ", ".join(f"{g['g_ratio_first']:.3f}" for g, _ in pairs) + "), damping "
+             + ", ".join(f"{100 * g['damping_first']:.3g}" for g, _ in simple) + " % (axial: "
+             + ", ".join(f"{100 * g['damping_first']:.3g}" for g, _ in pairs) + " %); GEM against DEM at "
+             f"I = {rates[-1]:g}: G/G_max within {100 * np.mean(dg_simple):.2f} % on average "
+             f"(at most {100 * np.max(dg_simple):.2f} %), damping " + ", ".join(
+                 f"{100 * g['damping_first']:.3g}/{100 * d['damping_first']:.3g}" for g, d in simple) + " %.",
              *([] if not steps_check else [
                  "- Dense seed 1, GEM's step size: the first cycle's G/G_max and damping at finer steps against "
                  f"{per} steps per cycle: " + "; ".join(f"±{100 * a:g} %, {k} steps: {100 * dg_:+.2f} %, {100 * dd_:+.2f} %"
@@ -305,7 +329,9 @@ def main(argv=None):
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write(md + "\n")
     return C.finish_study({"runs": table, "dense_mean_dg": float(np.mean(dg)), "dense_max_dg": float(np.max(dg)),
-                           "damping_first": dd, "dense_steps": steps_check, "threshold_amplitude": {str(k): v for k, v in threshold.items()},
+                           "damping_first": dd, "dense_steps": steps_check,
+                           "simple_mean_dg": float(np.mean(dg_simple)), "simple_max_dg": float(np.max(dg_simple)),
+                           "g_max": g_max, "threshold_amplitude": {str(k): v for k, v in threshold.items()},
                            "liquefied_cycle": [[s, label, a, c] for (s, label, a), c in sorted(liq.items())], "build": C.solver_key(), "results": results},
                           os.path.join(results, "table.json"), md, "cyclic_study.py", argv, t0)
 

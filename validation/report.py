@@ -274,7 +274,9 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   ±0.001 … ±0.3 %: G/G_max falls to 0.57–0.61 and the damping rises to 7.7–9.3 % at γa = 0.6 %;
   GEM and DEM at 2.5e-5 agree on the first cycle's G/G_max to 0.20 % on average (0.46 % at most)
   and on its damping to 1 % from ±0.03 % up; at 160 GEM steps per cycle instead of 40 they
-  move by at most 0.06 % and 0.43 %. Below ±0.003–0.01 % (γa = 0.006–0.02 %, the
+  move by at most 0.06 % and 0.43 %. In simple shear (γxy cycled at the same γa) G_max of seed
+  1 is 20.08 MPa against 18.40 in axial shear (the cell's anisotropy), G/G_max falls alike, and
+  GEM and DEM agree on it to 0.17 % on average (0.24 % at most). Below ±0.003–0.01 % (γa = 0.006–0.02 %, the
   threshold shear strain of sands is about 0.01 %) the damping stays under 0.1 % and no pore
   pressure builds up; where every contact sticks GEM's loop is the exact tangent's line (damping
   1e-7 %), while DEM's damping there (1.26 % at 1e-4, 0.32 % at 2.5e-5) is a rate effect. Loose
