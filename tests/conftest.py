@@ -21,6 +21,21 @@ def csv_without_wall_time(path):
     return [r[:k] + r[k + 1:] for r in rows]
 
 
+class StopTest(Exception):
+    """Raised by :func:`stop_after` to stop an element test as Ctrl-C would."""
+
+
+def stop_after(step):
+    """An element test's ``progress`` callback that raises :class:`StopTest` after row ``step``.
+    Tests import it from here."""
+
+    def progress(row):
+        if row["step"] == step:
+            raise StopTest
+
+    return progress
+
+
 def lattice_cell(kind, nx, ny, r, fn=-1.0, spacing=None, material=None):
     """A periodic ``'square'`` or ``'hex'`` lattice of equal disks of radius ``r``.
 

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import csv_without_wall_time
+from conftest import StopTest, csv_without_wall_time, stop_after
 
 from yade_fe2 import curves, dem, elementtests
 from yade_fe2.errors import InputError
@@ -150,15 +150,8 @@ def test_resume_is_bitwise_and_refuses_another_run(loose50, tmp_path):
     kw = dict(amplitude=2e-3, cycles=2, steps_per_cycle=16)
     elementtests.cyclic(loose50, out=full, **kw)
 
-    class Stop(Exception):
-        pass
-
-    def stop_at_19(row):
-        if row["step"] == 19:
-            raise Stop
-
-    with pytest.raises(Stop):
-        elementtests.cyclic(loose50, out=part, progress=stop_at_19, **kw)
+    with pytest.raises(StopTest):
+        elementtests.cyclic(loose50, out=part, progress=stop_after(19), **kw)
     res = elementtests.cyclic(loose50, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 32
     rows = [csv_without_wall_time(f"{d}/gem_cyclic.csv") for d in (full, part)]

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import csv_without_wall_time
+from conftest import StopTest, csv_without_wall_time, stop_after
 
 from yade_fe2 import curves, elementtests
 from yade_fe2.cell import Cell
@@ -135,15 +135,8 @@ def test_resume_is_bitwise(cell50, tmp_path):
     kw = dict(axial_strain=0.006, steps=6)
     elementtests.biaxial(cell50, out=full, **kw)
 
-    class Stop(Exception):
-        pass
-
-    def stop_after_3(row):
-        if row["step"] == 3:
-            raise Stop
-
-    with pytest.raises(Stop):
-        elementtests.biaxial(cell50, out=part, progress=stop_after_3, **kw)
+    with pytest.raises(StopTest):
+        elementtests.biaxial(cell50, out=part, progress=stop_after(3), **kw)
     assert len(csv_rows(os.path.join(part, "gem_biaxial.csv"))) == 5
     # a crash between the checkpoint and the CSV leaves a stale row: resume rewrites the CSV
     with open(os.path.join(part, "gem_biaxial.csv"), "a") as f:
@@ -166,16 +159,9 @@ def test_checkpoints_at_the_interval_the_end_and_an_early_stop(cell50, tmp_path,
     elementtests.biaxial(cell50, out=str(tmp_path / "a"), **kw)
     assert written == [0, 6]  # the start and the last step
 
-    class Stop(Exception):
-        pass
-
-    def stop_after_3(row):
-        if row["step"] == 3:
-            raise Stop
-
     written.clear()
-    with pytest.raises(Stop):
-        elementtests.biaxial(cell50, out=str(tmp_path / "b"), progress=stop_after_3, **kw)
+    with pytest.raises(StopTest):
+        elementtests.biaxial(cell50, out=str(tmp_path / "b"), progress=stop_after(3), **kw)
     assert written == [0, 3]  # the stop saves the last committed step
     monkeypatch.setattr(elementtests, "CHECKPOINT_INTERVAL", 0.0)
     written.clear()

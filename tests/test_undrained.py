@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import csv_without_wall_time
+from conftest import StopTest, csv_without_wall_time, stop_after
 
 from yade_fe2 import dem, elementtests
 from yade_fe2.errors import InputError
@@ -128,15 +128,8 @@ def test_resume_is_bitwise_and_refuses_another_run(loose50, tmp_path):
     kw = dict(axial_strain=0.02, steps=10)
     elementtests.undrained(loose50, out=full, **kw)
 
-    class Stop(Exception):
-        pass
-
-    def stop_after_6(row):
-        if row["step"] == 6:
-            raise Stop
-
-    with pytest.raises(Stop):
-        elementtests.undrained(loose50, out=part, progress=stop_after_6, **kw)
+    with pytest.raises(StopTest):
+        elementtests.undrained(loose50, out=part, progress=stop_after(6), **kw)
     res = elementtests.undrained(loose50, out=part, resume=True, **kw)
     assert res["summary"]["resumed"] and res["summary"]["steps_done"] == 10
     rows = [csv_without_wall_time(f"{d}/gem_undrained.csv") for d in (full, part)]
