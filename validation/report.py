@@ -199,10 +199,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
   DEM curves moved by up to 0.57 % in σ1/σ3 before GEM's first peak and 41 % at a point past
   it, their round-off changed since the DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
-  new `undrained_study.py` and `cyclic_study.py`; the 12 × 8 footing resumed from its stop. By reference from earlier builds: the `--accept-tol` variants (identical to the default run
-  figure for figure on d5cadb574f), `specimen_dem_study.py` (its FE² overlays are those runs of
-  d5cadb574f), `peer_study.py`, the trial profiles and `grow_after_study.py` (476a1fa467 and
-  earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
+  new `undrained_study.py` and `cyclic_study.py`, `peer_study.py` and the trial profiles; the
+  12 × 8 footing resumed from its stop. By reference from earlier builds: the `--accept-tol`
+  variants (identical to the default run figure for figure on d5cadb574f),
+  `specimen_dem_study.py` (its FE² overlays are those runs of d5cadb574f) and
+  `grow_after_study.py` (476a1fa467 and earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
   overlapping pair of grains without a contact among 637 888. The headers of the studies'
   tables give each one's build.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
@@ -313,9 +314,10 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   peer's 0.027; extrapolated to the peer's 512 cells, 14.5× over the first 5 steps and
   **1.05× over its whole path of 100 steps to 10 %** (goal 20×): past the peak our step costs
   14× its pre-peak cost, the peer's does not grow. Where that time goes: the whole-path trial
-  profile (fe2_trial_profile.py --path, 476a1fa467): 7 % of the cell trials take 57 % of the
-  cell time, each after two failing pseudo-transient continuations before the dissipative
-  relaxation settles it.
+  profile (fe2_trial_profile.py --path, rerun on 3d8d1a37ef: 2720 cell trials, 150 s): 7 % of
+  the cell trials take 55 % of the cell time, each after two failing pseudo-transient
+  continuations before the dissipative relaxation settles it. peer_study.py (2 × 2 mesh, 10
+  steps, one process each, rerun): 22.7× faster per step.
 
 """
 
