@@ -199,11 +199,12 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
   DEM curves moved by up to 0.57 % in σ1/σ3 before GEM's first peak and 41 % at a point past
   it, their round-off changed since the DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
-  new `undrained_study.py` and `cyclic_study.py`, `peer_study.py` and the trial profiles; the
-  12 × 8 footing resumed from its stop. By reference from earlier builds: the `--accept-tol`
-  variants (identical to the default run figure for figure on d5cadb574f),
-  `specimen_dem_study.py` (its FE² overlays are those runs of d5cadb574f) and
-  `grow_after_study.py` (476a1fa467 and earlier). The audit of the FE² cells was rerun over this build's 29 run folders: no
+  new `undrained_study.py` and `cyclic_study.py`, `peer_study.py`, the trial profiles and
+  `grow_after_study.py` (grow_after = 2 changes the time after the paths part by −12 %, +15 %
+  and +91 % for seeds 1–3: it stays off); the 12 × 8 footing resumed from its stop. By
+  reference from earlier builds: the `--accept-tol` variants (identical to the default run
+  figure for figure on d5cadb574f) and `specimen_dem_study.py` (its FE² overlays are those runs
+  of d5cadb574f). The audit of the FE² cells was rerun over this build's 29 run folders: no
   overlapping pair of grains without a contact among 637 888. The headers of the studies'
   tables give each one's build.
 - **Structure** agrees with the paper: e = 0.174–0.179, Z = 4.21–4.22, fabric ratio 1.07 → 1.007.
