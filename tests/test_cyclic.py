@@ -197,3 +197,32 @@ def test_cli_cell_and_dem_cyclic(dense, tmp_path):
     p = subprocess.run([sys.executable, "-m", "yade_fe2", "cell", "cyclic", "--cell", path, "--steps-per-cycle", "6",
                         "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "multiple of 4" in p.stderr
+
+
+def test_cli_saves_the_cell_at_the_end_and_its_yade_scene(dense, tmp_path, capsys):
+    """``--save-cell`` and ``--yade-scene`` of any cell test: the cell at the end of the test, in
+    equilibrium at the curve's last stress, its provenance naming the test; the YADE scene has
+    the same grains. A folder that does not exist is refused before the test runs."""
+    from yade_fe2.cell import Cell
+    from yade_fe2.cli import main
+    from yade_fe2.structure import love_stress
+    from yade_fe2.yadeio import import_scene
+
+    path = str(tmp_path / "cell.npz")
+    dense.save(path)
+    saved, scene = str(tmp_path / "end.npz"), str(tmp_path / "end.yade.gz")
+    code = main(["cell", "cyclic", "--cell", path, "--amplitude", "1e-3", "--cycles", "1", "--steps-per-cycle", "8",
+                 "--out", str(tmp_path / "c"), "--save-cell", saved, "--yade-scene", scene, "--json", "--quiet"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    end = Cell.load(saved)
+    last = curves.read_curve(str(tmp_path / "c" / "gem_cyclic.csv"))
+    np.testing.assert_allclose(love_stress(end), [last[k][-1] for k in ("sxx", "syy", "sxy")], rtol=1e-9, atol=1e-6)
+    assert end.provenance["cyclic"]["amplitude"] == 1e-3 and end.provenance["cyclic"]["steps_done"] == 8
+    assert summary["saved_cell"] == saved and summary["yade_scene"] == scene
+    back = import_scene(scene, material=end.material)
+    assert back.n_grains == end.n_grains
+    np.testing.assert_allclose(np.sort(back.radii), np.sort(end.radii), rtol=1e-12)
+    assert main(["cell", "cyclic", "--cell", path, "--save-cell", str(tmp_path / "no" / "x.npz"),
+                 "--out", str(tmp_path / "d")]) == 2
+    assert not (tmp_path / "d").exists()

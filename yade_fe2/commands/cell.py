@@ -11,7 +11,8 @@ Examples::
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
 ``yade-fe2 dem biaxial``), ``.png``, ``.json`` and the checkpoint ``.ckpt`` (``--resume``
-continues a stopped run). Progress goes to standard error; ``--json`` prints the summary
+continues a stopped run); ``--save-cell`` and ``--yade-scene`` save the cell at the end of the
+test, as a cell file and as a YADE scene. Progress goes to standard error; ``--json`` prints the summary
 (initial Young's modulus and Poisson's ratio, peak stress ratio, friction angle at the peak,
 wall time, iterations, ...) as the last line of standard output.
 """
@@ -36,6 +37,10 @@ def _common(p, steps_default, steps=True):
     p.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current one)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--quiet", action="store_true", help="no progress on standard error")
+    p.add_argument("--save-cell", default=None, metavar="OUT.npz",
+                   help="save the cell at the end of the test (e.g. to test it further)")
+    p.add_argument("--yade-scene", default=None, metavar="PATH",
+                   help="also write the cell at the end of the test as a YADE scene (.yade.gz) that O.load() can run")
     add_json_flag(p)
 
 
@@ -75,7 +80,6 @@ def add_parser(sub):
     _common(c, None)
     c.add_argument("--pressure", type=float, required=True, metavar="PA",
                    help="isotropic pressure p [Pa], compression positive")
-    c.add_argument("--save-cell", default=None, metavar="OUT.npz", help="save the consolidated cell")
     c.set_defaults(run=run_consolidate)
     s = csub.add_parser("shear", help="simple shear: γxy driven, εxx = 0, εyy = 0 or σyy held",
                         description="Simple shear by GEM: γxy driven with εxx = 0, and εyy = 0 (constant "
@@ -110,6 +114,7 @@ def _setup(args):
         raise InputError(f"--tol must be in (0, 1), got {args.tol!r}")
     if args.max_cuts is not None and args.max_cuts < 0:
         raise InputError(f"--max-cuts must be >= 0, got {args.max_cuts}")
+    _check_saves(args)
     cell = Cell.load(args.cell)
     kw = {"tol": args.tol}
     if args.max_cuts is not None:
@@ -139,8 +144,42 @@ def _solver_work(s):
             f"by {s['dissipative_steps']} dissipative ones)")
 
 
-def _report(summary, files):
-    return dict({k: v for k, v in summary.items() if k != "initial_tangent"}, **{k: os.path.abspath(v) for k, v in files.items()})
+#: The summary keys that say what a test did, kept in a saved cell's provenance.
+_TEST_PARAMETERS = ("pressure", "lateral_stress", "normal_stress", "axial_strain", "gamma", "amplitude",
+                    "cycles_asked", "shear")
+
+
+def _check_saves(args):
+    """The folders of ``--save-cell`` and ``--yade-scene``, checked before the test runs."""
+    for path in (args.save_cell, args.yade_scene):
+        if path:
+            folder = os.path.dirname(os.path.abspath(path))
+            if not os.path.isdir(folder):
+                raise InputError(f"cannot write {path!r}: folder {folder!r} does not exist")
+
+
+def _report(args, res, test):
+    """The summary printed with ``--json``: the test's figures and files, and the cell at the end
+    of the test saved where ``--save-cell`` and ``--yade-scene`` say (its provenance names the
+    test and its parameters)."""
+    s = res["summary"]
+    out = dict({k: v for k, v in s.items() if k != "initial_tangent"},
+               **{k: os.path.abspath(v) for k, v in res["files"].items()})
+    if args.save_cell or args.yade_scene:
+        c = res["gem"].cell()
+        given = {k: s[k] for k in _TEST_PARAMETERS if s.get(k) is not None}
+        c.provenance = dict(c.provenance, **{test: dict(given, by=f"yade_fe2.elementtests.{test}", tol=args.tol,
+                                                        steps_done=s["steps_done"])})
+        if args.save_cell:
+            path = args.save_cell if args.save_cell.endswith(".npz") else args.save_cell + ".npz"
+            c.save(path)
+            out["saved_cell"] = os.path.abspath(path)
+        if args.yade_scene:
+            from ..yadeio import export_scene
+
+            export_scene(c, args.yade_scene)
+            out["yade_scene"] = os.path.abspath(args.yade_scene)
+    return out
 
 
 def run_biaxial(args):
@@ -163,7 +202,7 @@ def run_biaxial(args):
         else:
             print(f"  the tangent first admits a shear band at {100 * s['ellipticity_lost_axial_strain']:.2f} % "
                   f"(step {s['ellipticity_lost_step']}), band at {s['band_angle_at_loss']:.1f}° to the σ3 direction")
-    return _report(s, res["files"])
+    return _report(args, res, "biaxial")
 
 
 def run_undrained(args):
@@ -181,7 +220,7 @@ def run_undrained(args):
               "steps: " + _solver_work(s))
         print(f"  {undrained_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
               f"-> {res['files']['csv']}")
-    return _report(s, res["files"])
+    return _report(args, res, "undrained")
 
 
 def run_cyclic(args):
@@ -198,28 +237,17 @@ def run_cyclic(args):
               f"{args.steps_per_cycle} steps per cycle: " + _solver_work(s))
         print(f"  {cyclic_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
               f"-> {res['files']['csv']}, {res['files']['cycles_csv']}")
-    return _report(s, res["files"])
+    return _report(args, res, "cyclic")
 
 
 def run_consolidate(args):
     from .. import elementtests
 
     cell, options = _setup(args)
-    if args.save_cell:
-        folder = os.path.dirname(os.path.abspath(args.save_cell))
-        if not os.path.isdir(folder):
-            raise InputError(f"cannot write {args.save_cell!r}: folder {folder!r} does not exist")
     res = elementtests.consolidate(cell, args.pressure, args.steps, options, args.out,
                                    _progress(args, "gem consolidate"), args.resume)
     s = res["summary"]
-    out = _report(s, res["files"])
-    if args.save_cell:
-        path = args.save_cell if args.save_cell.endswith(".npz") else args.save_cell + ".npz"
-        c = res["gem"].cell()
-        c.provenance = dict(c.provenance, consolidated={"by": "yade_fe2.elementtests.consolidate",
-                                                        "pressure": args.pressure, "tol": args.tol})
-        c.save(path)
-        out["saved_cell"] = os.path.abspath(path)
+    out = _report(args, res, "consolidate")
     if not args.json:
         print(f"GEM consolidation of {s['n_grains']} grains to p = {args.pressure:.6g} Pa in {s['steps']} steps: "
               f"p = {s['final_p']:.8g} Pa, εv = {100 * s['final_ev']:.4f} %, e = {s['final_void_ratio']:.4f}, "
@@ -241,7 +269,7 @@ def run_shear(args):
               + _solver_work(s))
         print(f"  G = {s['shear_modulus'] / 1e6:.4g} MPa, peak |τ|/σn = {s['peak_shear_ratio']:.3f} "
               f"({s['peak_shear_friction_deg']:.1f}°), peak σ1/σ3 = {s['peak_stress_ratio']:.3f}  -> {res['files']['csv']}")
-    return _report(s, res["files"])
+    return _report(args, res, "shear")
 
 
 def run_micro(args):
