@@ -3,8 +3,7 @@
 :func:`biaxial` runs a drained biaxial test of a periodic cell, :func:`undrained` an undrained
 (constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo), and
 :func:`cyclic` a strain-controlled cyclic undrained one (the same, ``L_yy`` reversed at the
-amplitude). The drained
-test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
+amplitude; or ``γ_xy`` cycled by a symmetric ``L_xy``, cyclic simple shear). The drained test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
 stress and ``σ_xy = 0`` by a servo on the symmetric velocity gradient of the cell (no cell
 rotation), ``ε_zz = 0``. The contact law is
 the cell's (linear springs of constant kn, kt; Coulomb friction; see :mod:`yade_fe2.yadeio`),

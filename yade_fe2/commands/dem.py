@@ -1,6 +1,6 @@
 """``yade-fe2 dem biaxial``, ``yade-fe2 dem undrained`` and ``yade-fe2 dem cyclic``: drained,
-undrained (constant-volume) and cyclic undrained biaxial tests of a cell with YADE's dynamic DEM
-(the reference curves of GEM's ``yade-fe2 cell``).
+undrained (constant-volume) biaxial tests and cyclic undrained tests (axial or simple shear) of
+a cell with YADE's dynamic DEM (the reference curves of GEM's ``yade-fe2 cell``).
 
 Example: ``yade-fe2 dem biaxial --cell cell.npz --axial-strain 0.10 --records 100 --out dem --json``
 writes ``dem/dem_biaxial.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`),
