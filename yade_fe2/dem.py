@@ -398,11 +398,9 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
         "inertial_number": float(inertial_number),
         "n_grains": int(cell.n_grains),
     }
-    if shear:
-        pass  # σxy is the driven shear's stress
-    elif constant_volume:
-        summary["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / s3)
-    else:
+    if not constant_volume:
         summary.update(max_lateral_error=float(np.max(np.abs(curve["sxx"] + s3)) / s3),
                        max_shear_error=float(np.max(np.abs(curve["sxy"])) / s3), servo_tau=float(servo_tau))
+    elif not shear:  # σxy is held at 0 by the kinematics alone (in simple shear it is the driven one's)
+        summary["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / s3)
     return {"curve": curve, "summary": summary, "path": out}
