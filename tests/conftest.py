@@ -84,6 +84,15 @@ def packed30():
 
 
 @pytest.fixture(scope="session")
+def cell50():
+    """A dense 50-grain cell packed with YADE at 0.2 MPa (seed 2), for the element tests; not
+    modified by them."""
+    from yade_fe2.packing import pack_cell
+
+    return pack_cell(50, seed=2)
+
+
+@pytest.fixture(scope="session")
 def loose50():
     """A 50-grain cell packed with contact friction 30° at 0.2 MPa (seed 1): a loose, contractive
     structure (e = 0.29), for the undrained and cyclic tests."""

@@ -22,13 +22,6 @@ TOL = 1e-8
 
 
 @pytest.fixture(scope="session")
-def cell50():
-    from yade_fe2.packing import pack_cell
-
-    return pack_cell(50, seed=2)
-
-
-@pytest.fixture(scope="session")
 def cell50_file(cell50, tmp_path_factory):
     path = str(tmp_path_factory.mktemp("cells") / "cell50.npz")
     cell50.save(path)

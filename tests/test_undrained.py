@@ -16,20 +16,13 @@ TOL = 1e-8
 
 
 @pytest.fixture(scope="module")
-def dense():
-    from yade_fe2.packing import pack_cell
-
-    return pack_cell(50, seed=2)
+def gem_dense(cell50, tmp_path_factory):
+    return elementtests.undrained(cell50, axial_strain=0.01, steps=12, out=str(tmp_path_factory.mktemp("und")))
 
 
 @pytest.fixture(scope="module")
-def gem_dense(dense, tmp_path_factory):
-    return elementtests.undrained(dense, axial_strain=0.01, steps=12, out=str(tmp_path_factory.mktemp("und")))
-
-
-@pytest.fixture(scope="module")
-def dem_dense(dense):
-    return dem.undrained(dense, axial_strain=0.01, inertial_number=1e-4, n_records=40)
+def dem_dense(cell50):
+    return dem.undrained(cell50, axial_strain=0.01, inertial_number=1e-4, n_records=40)
 
 
 def test_volume_held_exactly_shear_strain_zero_equilibrium(gem_dense):
@@ -42,9 +35,9 @@ def test_volume_held_exactly_shear_strain_zero_equilibrium(gem_dense):
     assert c["exx"][0] == 0.0 and np.all(np.diff(c["exx"]) > 0)  # the lateral extension
 
 
-def test_initial_shear_modulus_against_tangent_and_drained_moduli(dense, gem_dense):
+def test_initial_shear_modulus_against_tangent_and_drained_moduli(cell50, gem_dense):
     s = gem_dense["summary"]
-    b = elementtests.biaxial(dense, axial_strain=0.002, steps=8)["summary"]
+    b = elementtests.biaxial(cell50, axial_strain=0.002, steps=8)["summary"]
     g_drained = b["young"] / (2.0 * (1.0 + b["poisson"]))  # isotropic elasticity
     assert s["shear_modulus"] == pytest.approx(s["shear_modulus_tangent"], rel=0.08)
     assert s["shear_modulus"] == pytest.approx(g_drained, rel=0.08)
@@ -83,21 +76,21 @@ def test_loose_cell_liquefies_in_gem_and_dem(loose50):
 @pytest.mark.parametrize("kwargs, message", [
     ({"axial_strain": 0.0}, "axial_strain"), ({"pressure": -1.0}, "pressure"), ({"steps": 0}, "steps"),
 ])
-def test_bad_inputs(dense, kwargs, message):
+def test_bad_inputs(cell50, kwargs, message):
     args = dict(axial_strain=0.01, steps=4)
     args.update(kwargs)
     with pytest.raises(InputError, match=message):
-        elementtests.undrained(dense, **args)
+        elementtests.undrained(cell50, **args)
 
 
-def test_dem_bad_pressure(dense):
+def test_dem_bad_pressure(cell50):
     with pytest.raises(InputError, match="pressure"):
-        dem.undrained(dense, 0.01, pressure=-2e5)
+        dem.undrained(cell50, 0.01, pressure=-2e5)
 
 
-def test_cli_cell_and_dem_undrained(dense, tmp_path):
+def test_cli_cell_and_dem_undrained(cell50, tmp_path):
     path = str(tmp_path / "cell.npz")
-    dense.save(path)
+    cell50.save(path)
     out = {}
     for tool, extra in (("cell", ["--steps", "6", "--quiet"]), ("dem", ["--inertial-number", "1e-3", "--records", "20"])):
         p = subprocess.run([sys.executable, "-m", "yade_fe2", tool, "undrained", "--cell", path, "--axial-strain",
@@ -112,9 +105,9 @@ def test_cli_cell_and_dem_undrained(dense, tmp_path):
     assert out["dem"]["peak_q"] == pytest.approx(out["cell"]["peak_q"], rel=0.05)
 
 
-def test_consolidates_to_another_initial_pressure(dense):
-    g = elementtests.undrained(dense, axial_strain=0.002, steps=4, pressure=3e5)
-    d = dem.undrained(dense, 0.002, pressure=3e5, inertial_number=1e-3, n_records=20)
+def test_consolidates_to_another_initial_pressure(cell50):
+    g = elementtests.undrained(cell50, axial_strain=0.002, steps=4, pressure=3e5)
+    d = dem.undrained(cell50, 0.002, pressure=3e5, inertial_number=1e-3, n_records=20)
     assert g["summary"]["initial_p"] == pytest.approx(3e5, rel=1e-8)   # GEM's stress-driven steps, to tol
     assert d["summary"]["initial_p"] == pytest.approx(3e5, rel=5e-3)   # DEM's servo, to its 2e-3
     assert g["summary"]["preparation_steps"] >= 1
