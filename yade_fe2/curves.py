@@ -12,6 +12,8 @@ import os
 
 import numpy as np
 
+from .errors import InputError
+
 #: Columns of a curve CSV, with units.
 COLUMNS = (
     ("step", "-"), ("exx", "-"), ("eyy", "-"), ("gxy", "-"),
@@ -202,6 +204,28 @@ def undrained_summary(curve, fit_strain=2.5e-4, liquefied_ratio=0.05):
 #: shear, the 2D cyclic triaxial test), ``"simple"`` cycles ``γ_xy`` with ``ε_xx = ε_yy`` held
 #: so that the area stays (cyclic simple shear).
 CYCLIC_SHEARS = ("axial", "simple")
+
+
+def check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear, per_name="steps_per_cycle"):
+    """Raise InputError unless these are the parameters of a cyclic test (GEM's or DEM's):
+    ``shear`` of :data:`CYCLIC_SHEARS`, ``amplitude`` of the driven strain in (0, 0.05],
+    positive integers ``cycles`` and ``steps_per_cycle`` (named ``per_name``; a multiple of 4)
+    and ``liquefied_ratio`` in (0, 1)."""
+    if shear not in CYCLIC_SHEARS:
+        raise InputError(f"shear must be one of {', '.join(map(repr, CYCLIC_SHEARS))} (εyy cycled with the area "
+                         f"held, or γxy cycled: simple shear), got {shear!r}")
+    driven = "axial strain εyy" if shear == "axial" else "shear strain γxy"
+    if isinstance(amplitude, bool) or not isinstance(amplitude, (int, float, np.floating)) or not (
+            math.isfinite(amplitude) and 0 < amplitude <= 0.05):
+        raise InputError(f"amplitude (of the {driven}) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
+    for name, v in (("cycles", cycles), (per_name, steps_per_cycle)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise InputError(f"{name} must be a positive integer, got {v!r}")
+    if steps_per_cycle % 4:
+        raise InputError(f"{per_name} must be a multiple of 4 (a quarter cycle from 0 to the amplitude), "
+                         f"got {steps_per_cycle!r}")
+    if not (0 < liquefied_ratio < 1):
+        raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
 
 
 def cyclic_path(amplitude, cycles, steps_per_cycle, shear="axial"):

@@ -255,17 +255,7 @@ def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, 
         ``|σxy|/p0``, of the axial shear only), ``n_grains``) and
         ``path``.
     """
-    if shear not in curves.CYCLIC_SHEARS:
-        raise InputError(f"shear must be one of {', '.join(map(repr, curves.CYCLIC_SHEARS))}, got {shear!r}")
-    if not (isinstance(amplitude, (int, float)) and 0 < amplitude <= 0.05):
-        raise InputError(f"amplitude (of the driven strain) must be in (0, 0.05], got {amplitude!r}")
-    for name, v in (("cycles", cycles), ("points_per_cycle", points_per_cycle)):
-        if not (isinstance(v, (int, np.integer)) and v >= 1):
-            raise InputError(f"{name} must be an integer >= 1, got {v!r}")
-    if points_per_cycle % 4:
-        raise InputError(f"points_per_cycle must be a multiple of 4, got {points_per_cycle!r}")
-    if not (0 < liquefied_ratio < 1):
-        raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
+    curves.check_cyclic(amplitude, cycles, points_per_cycle, liquefied_ratio, shear, "points_per_cycle")
     pressure = _mean_pressure(cell, pressure)
     res = _element_test(cell, curves.cyclic_path(amplitude, cycles, points_per_cycle, shear), pressure, strain_rate,
                         True, inertial_number=inertial_number, damping=damping, out=out, density=density, dt=dt,

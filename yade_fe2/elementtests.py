@@ -705,21 +705,9 @@ class _Cyclic(_ConstantVolume, _Test):
     def __init__(self, cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
                  stop_at_liquefaction, liquefied_ratio, shear):
         _check_cell(cell)
-        if shear not in curves.CYCLIC_SHEARS:
-            raise InputError(f"shear must be one of {', '.join(map(repr, curves.CYCLIC_SHEARS))} (εyy cycled with the "
-                             f"area held, or γxy cycled: simple shear), got {shear!r}")
+        curves.check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear)
         self.shear = shear
         self.driven = "axial strain εyy" if shear == "axial" else "shear strain γxy"
-        if isinstance(amplitude, bool) or not isinstance(amplitude, (int, float, np.floating)) or not (
-                math.isfinite(amplitude) and 0 < amplitude <= 0.05):
-            raise InputError(f"amplitude (of the {self.driven}) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
-        _check_steps(cycles, "cycles")
-        _check_steps(steps_per_cycle, "steps_per_cycle")
-        if steps_per_cycle % 4:
-            raise InputError(f"steps_per_cycle must be a multiple of 4 (a quarter cycle from 0 to the amplitude), "
-                             f"got {steps_per_cycle!r}")
-        if not (0 < liquefied_ratio < 1):
-            raise InputError(f"liquefied_ratio (p/p0 at liquefaction) must be in (0, 1), got {liquefied_ratio!r}")
         _check_positive("pressure", pressure)
         self.p = float(self.default_pressure(cell) if pressure is None else pressure)
         self.amplitude, self.cycles, self.per = float(amplitude), int(cycles), int(steps_per_cycle)
