@@ -76,15 +76,15 @@ def figures(run, g0):
     s = run["summary"]
     out = {"cycles_done": s["cycles_done"], "liquefied_cycle": s["liquefied_cycle"], "max_ru": s["max_ru"],
            "wall_time": s["wall_time"]}
-    cyc = s["cycles"]
-    for key, name in (("gamma_amplitude", None), ("g_ratio", "shear_modulus"), ("damping", "damping_ratio"),
-                      ("ru", "ru_end")):
-        for end, c in (("first", cyc[0] if cyc else None), ("last", cyc[-1] if cyc else None)):
-            field = key if name is None else f"{key}_{end}"
-            if name is None and end == "last":
-                continue
-            value = None if c is None else c[name or key]
-            out[field] = value / g0 if value is not None and key == "g_ratio" else value
+    first, last = (s["cycles"][0], s["cycles"][-1]) if s["cycles"] else (None, None)
+
+    def of(cycle, name, scale=1.0):
+        return None if cycle is None else cycle[name] / scale
+
+    out.update(gamma_amplitude=of(first, "gamma_amplitude"),
+               g_ratio_first=of(first, "shear_modulus", g0), g_ratio_last=of(last, "shear_modulus", g0),
+               damping_first=of(first, "damping_ratio"), damping_last=of(last, "damping_ratio"),
+               ru_first=of(first, "ru_end"), ru_last=of(last, "ru_end"))
     return out
 
 
