@@ -438,7 +438,7 @@ def fe2_case_run(out, factory, run, retry=None, **kw):
 
 def fe2_retries(out):
     """The retries of the stopped FE² run in ``out`` with other budgets (:func:`fe2_case_run`), as
-    text: ``"stopped in step 37; resumed with max_cutbacks=8, last_follow_iter=200"``, or ''."""
+    text: ``"stopped after step 36, resumed with max_cutbacks=8, last_follow_iter=200"``, or ''."""
     retries = read_json(os.path.join(out, "retries.json"), [])
     return "; ".join(f"stopped after step {r['step_before']}, resumed with "
                      + ", ".join(f"{k}={v}" for k, v in r["budgets"].items()) for r in retries)
