@@ -206,17 +206,23 @@ def undrained_summary(curve, fit_strain=2.5e-4, liquefied_ratio=0.05):
 CYCLIC_SHEARS = ("axial", "simple")
 
 
-def check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear, per_name="steps_per_cycle"):
+def check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear, per_name="steps_per_cycle",
+                 stress_ratio=False):
     """Raise InputError unless these are the parameters of a cyclic test (GEM's or DEM's):
-    ``shear`` of :data:`CYCLIC_SHEARS`, ``amplitude`` of the driven strain in (0, 0.05],
+    ``shear`` of :data:`CYCLIC_SHEARS`, ``amplitude`` of the driven strain in (0, 0.05] (with
+    ``stress_ratio``: the cyclic stress ratio ``τ_a/p0`` of a stress-controlled test, in (0, 1)),
     positive integers ``cycles`` and ``steps_per_cycle`` (named ``per_name``; a multiple of 4)
     and ``liquefied_ratio`` in (0, 1)."""
     if shear not in CYCLIC_SHEARS:
         raise InputError(f"shear must be one of {', '.join(map(repr, CYCLIC_SHEARS))} (εyy cycled with the area "
                          f"held, or γxy cycled: simple shear), got {shear!r}")
     driven = "axial strain εyy" if shear == "axial" else "shear strain γxy"
-    if isinstance(amplitude, bool) or not isinstance(amplitude, (int, float, np.floating)) or not (
-            math.isfinite(amplitude) and 0 < amplitude <= 0.05):
+    number = not isinstance(amplitude, bool) and isinstance(amplitude, (int, float, np.floating))
+    if stress_ratio:
+        if not (number and math.isfinite(amplitude) and 0 < amplitude < 1):
+            raise InputError(f"stress_ratio (the cyclic stress ratio τa/p0) must be in (0, 1), e.g. 0.2, "
+                             f"got {amplitude!r}")
+    elif not (number and math.isfinite(amplitude) and 0 < amplitude <= 0.05):
         raise InputError(f"amplitude (of the {driven}) must be in (0, 0.05], e.g. 1e-3, got {amplitude!r}")
     for name, v in (("cycles", cycles), (per_name, steps_per_cycle)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:

@@ -11,6 +11,8 @@
 - :func:`cyclic`: the same constant-volume control with ``ε_yy`` cycled, or ``γ_xy`` (cyclic simple
   shear; strain-controlled cyclic undrained tests): shear modulus, damping and pore pressure
   cycle by cycle, cyclic liquefaction.
+- :func:`cyclic_stress`: the same at a fixed cyclic stress ratio (stress-controlled, the driven
+  strain of every step solved for its shear stress): cycles to liquefaction.
 
 Every test writes its curve with the columns of :data:`yade_fe2.curves.COLUMNS` (the same as
 :func:`yade_fe2.dem.biaxial`, so the curves overlay), a PNG plot and a JSON summary into the
@@ -283,6 +285,12 @@ class _Test:
     def after_step(self, k, result, st):
         pass
 
+    def advance(self, gem, k, st):
+        """Solve and commit step k (:meth:`control`'s increment); returns its StepResult, or
+        None where the test ends before the step (``st["done"]`` set, nothing committed)."""
+        de, mask, target = self.control(k, st)
+        return gem.step(de, mask, target)
+
     # ---------------------------------------------------------------------------------------
     def _start(self):
         t0 = time.perf_counter()
@@ -347,11 +355,10 @@ class _Test:
         try:
             while st["k"] < self.steps and not st["done"]:
                 k = st["k"] + 1
-                de, mask, target = self.control(k, st)
                 t0 = time.perf_counter()
                 settled = False
                 try:
-                    result = gem.step(de, mask, target)
+                    result = self.advance(gem, k, st)
                 except ConvergenceError as exc:
                     settled = True  # the step was not committed
                     st["wall"] += time.perf_counter() - t0
@@ -367,6 +374,9 @@ class _Test:
                     break
                 dt = time.perf_counter() - t0
                 st["wall"] += dt
+                if result is None:
+                    settled = True
+                    break
                 st["prev_de"] = result.strain_increment.copy()
                 cell = gem.cell()
                 row = _row(k, gem, cell, st["strain0"], st["area0"], result, st["wall"])
@@ -700,12 +710,16 @@ def undrained(cell, axial_strain=0.1, steps=100, pressure=None, options=None, ou
 
 # -- cyclic undrained (constant-volume) ------------------------------------------------------------
 class _Cyclic(_ConstantVolume, _Test):
+    """Strain-controlled: the driven strain on :func:`yade_fe2.curves.cyclic_path`."""
+
     name = "cyclic"
+    amplitude_key = "amplitude"  # the name of ``amplitude`` in the parameters and the summary
 
     def __init__(self, cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
-                 stop_at_liquefaction, liquefied_ratio, shear):
+                 stop_at_liquefaction, liquefied_ratio, shear, more_params=None):
         _check_cell(cell)
-        curves.check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear)
+        curves.check_cyclic(amplitude, cycles, steps_per_cycle, liquefied_ratio, shear,
+                            stress_ratio=self.amplitude_key == "stress_ratio")
         self.shear = shear
         self.driven = "axial strain εyy" if shear == "axial" else "shear strain γxy"
         _check_positive("pressure", pressure)
@@ -715,11 +729,11 @@ class _Cyclic(_ConstantVolume, _Test):
         self.stop, self.liquefied_ratio = bool(stop_at_liquefaction), float(liquefied_ratio)
         self.path = curves.cyclic_path(self.amplitude, self.cycles, self.per, shear)
         super().__init__(cell, options, out, progress, resume,
-                         {"amplitude": self.amplitude, "cycles": self.cycles, "steps_per_cycle": self.per,
-                          "pressure": self.p, "stop_at_liquefaction": self.stop,
-                          "liquefied_ratio": self.liquefied_ratio, "shear": shear})
+                         dict({self.amplitude_key: self.amplitude, "cycles": self.cycles, "steps_per_cycle": self.per,
+                               "pressure": self.p, "stop_at_liquefaction": self.stop,
+                               "liquefied_ratio": self.liquefied_ratio, "shear": shear}, **(more_params or {})))
         if self.files:
-            self.files["cycles_csv"] = os.path.join(out, "gem_cyclic_cycles.csv")
+            self.files["cycles_csv"] = os.path.join(out, f"gem_{self.name}_cycles.csv")
 
     def prepare(self, gem):
         return _consolidation(gem, [-self.p, -self.p, 0.0], None, "cyclic test")
@@ -748,7 +762,7 @@ class _Cyclic(_ConstantVolume, _Test):
 
     def summarize(self, curve, st):
         s = curves.cyclic_summary(curve, self.per, self.liquefied_ratio, self.shear)
-        s.update({"pressure": self.p, "amplitude": self.amplitude, "cycles_asked": self.cycles,
+        s.update({"pressure": self.p, self.amplitude_key: self.amplitude, "cycles_asked": self.cycles,
                   "steps_per_cycle": self.per, "shear": self.shear, "stopped_at_liquefaction": bool(st.get("done"))})
         if self.shear == "axial":
             s["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / self.p)
@@ -763,6 +777,213 @@ class _Cyclic(_ConstantVolume, _Test):
         if self.files and out["summary"].get("cycles"):
             write_cycles(out["summary"]["cycles"], self.files["cycles_csv"])
         return out
+
+
+class _CyclicStress(_Cyclic):
+    """Stress-controlled: the shear stress τ on a triangular wave of ``stress_ratio × p0``
+    (positive first), the driven strain of every step solved for it (:meth:`advance`)."""
+
+    name = "cyclic_stress"
+    amplitude_key = "stress_ratio"
+    max_trials = 60
+    max_cuts = 4
+
+    def __init__(self, cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
+                 strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol):
+        for name, v, hi in (("strain_limit", strain_limit, 0.5), ("stress_tol", stress_tol, 1e-2)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
+                    math.isfinite(v) and 0 < v <= hi):
+                raise InputError(f"{name} must be in (0, {hi:g}], got {v!r}")
+        self.strain_limit, self.stress_tol = float(strain_limit), float(stress_tol)
+        super().__init__(cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
+                         stop_at_liquefaction, liquefied_ratio, shear,
+                         {"strain_limit": self.strain_limit, "stress_tol": self.stress_tol})
+        self.path = curves.cyclic_path(self.amplitude * self.p, self.cycles, self.per, "simple")
+        self.column = "eyy" if shear == "axial" else "gxy"
+
+    # the constant-volume increment of a driven strain s (Δεyy or Δγxy), its derivative, and τ
+    def _increment(self, s):
+        if self.shear == "axial":
+            return self.constant_volume(s)[0]
+        a = math.sqrt(1.0 + 0.25 * s * s) - 1.0
+        return np.array([a, a, s])
+
+    def _dincrement(self, s):
+        if self.shear == "axial":
+            return np.array([-1.0 / (1.0 + s) ** 2, 1.0, 0.0])
+        c = 0.25 * s / math.sqrt(1.0 + 0.25 * s * s)
+        return np.array([c, c, 1.0])
+
+    def _tau(self, stress):
+        return 0.5 * (stress[0] - stress[1]) if self.shear == "axial" else stress[2]
+
+    def _slope(self, tangent, s):
+        d = np.asarray(tangent) @ self._dincrement(s)
+        return float(0.5 * (d[0] - d[1]) if self.shear == "axial" else d[2])
+
+    def describe(self, k):
+        return (f"cycle {(k - 1) // self.per + 1}, shear stress τ {self.path[k - 1]:+.6g} Pa -> {self.path[k]:+.6g} Pa "
+                f"at constant volume, p0 = {self.p:.6g} Pa")
+
+    def advance(self, gem, k, st):
+        """Step k: τ from ``path[k-1]`` to its target ``path[k]`` (:meth:`_solve`). Where a solve
+        fails (τ jumps across the target: an instability within the step; or it does not get
+        there), the step's change of τ is halved, up to ``max_cuts`` times, the sub-steps
+        committed in turn. The step is worked on a copy of the cell, adopted once it is done:
+        where it flows (None) the cell stays at step k - 1."""
+        work = gem.copy()
+        counts = dict.fromkeys(("iterations", "reused_iterations", "damped_iterations", "relaxation_steps",
+                                "dissipative_steps", "refreshes"), 0)
+        counts["substeps"], st["trials"] = 1, 0
+        res = self._reach(work, float(self.path[k - 1]), float(self.path[k]), k, st, counts, 0)
+        if res is None:
+            return None
+        gem.__dict__.update(work.__dict__)
+        for n, v in counts.items():
+            setattr(res, n, v)
+        return res
+
+    def _reach(self, gem, start, target, k, st, counts, depth):
+        try:
+            return self._solve(gem, target, k, st, counts)
+        except ConvergenceError as exc:
+            if depth >= self.max_cuts:
+                raise ConvergenceError(f"{exc} (after {depth} halvings of the step's change of τ)",
+                                       residual=exc.residual, state=exc.state) from exc
+        mid = 0.5 * (start + target)
+        counts["substeps"] += 1
+        if self._reach(gem, start, mid, k, st, counts, depth + 1) is None:
+            return None
+        return self._reach(gem, mid, target, k, st, counts, depth + 1)
+
+    def _solve(self, gem, target, k, st, counts):
+        """Commit on ``gem`` the driven strain s whose constant-volume trial has
+        ``|τ - target| <= stress_tol × p0``: Newton's method on the trials' exact tangents
+        (``dτ/ds``), safeguarded by bisection once the target is bracketed. Every trial starts
+        from the committed state, so the step is the strain-controlled step of the s found.
+        Where no ``|s| <= strain_limit`` reaches the target (the trials' τ levels off short of
+        it: flow), ``st["done"]`` and ``st["liquefaction"]`` (criterion ``"flow"``) are set and
+        None is returned."""
+        tol = self.stress_tol * self.p
+        r0 = self._tau(gem.stress) - target
+        elastic = self._slope(st["initial"]["initial_tangent"], 0.0)
+        if not (math.isfinite(elastic) and elastic != 0.0):
+            raise InputError(f"the cell's initial tangent gives dτ/ds = {elastic!r}: no stiffness in shear, no "
+                             "stress-controlled test")
+        slope = st.get("slope", elastic)
+        if not slope * elastic > 0:  # the last tangent softens: guess with the elastic one
+            slope = elastic
+        direction = math.copysign(1.0, -r0 * elastic)  # the sense of s that moves τ towards the target
+        lo, hi = 0.0, None  # lo: the largest |s| with r of r0's sign; hi: one with the other sign
+        s = -r0 / slope
+        failures, best, ends = 0, -math.inf, {}
+        for _ in range(self.max_trials):
+            st["trials"] += 1
+            try:
+                res = gem.trial(self._increment(s))
+            except ConvergenceError:
+                failures += 1
+                if failures > 8:
+                    raise
+                s = 0.5 * (s + lo)  # back towards the side that converged
+                continue
+            for n in counts:
+                if n != "substeps":
+                    counts[n] += getattr(res, n)
+            r = self._tau(res.stress) - target
+            best = max(best, -math.copysign(1.0, r0) * r)
+            if abs(r) <= tol:
+                gem.commit()
+                st["slope"] = self._slope(res.tangent, s)
+                return res
+            g = self._slope(res.tangent, s)
+            if r * r0 > 0:
+                lo = s
+            else:
+                hi = s
+            ends[r * r0 > 0] = (s, r, g, gem.kept_trial())
+            newton = s - r / g if g != 0.0 else math.nan
+            if hi is None:  # not bracketed: Newton while it heads on (at most 4 times further), else doubling
+                if abs(s) >= self.strain_limit:
+                    st["done"] = True
+                    st["liquefaction"] = {"criterion": "flow", "step": k - 1, "cycle": (k - 1) / self.per,
+                                          "tau_target": target, "tau_reached": target - math.copysign(1.0, r0) * best}
+                    return None
+                if not (math.isfinite(newton) and (newton - s) * direction > 0):
+                    newton = 2.0 * s
+                s = direction * min(abs(newton), 4.0 * abs(s), self.strain_limit)
+            else:
+                a, b = min(lo, hi), max(lo, hi)
+                if b - a <= 1e-13 * max(abs(a), abs(b)):
+                    for end in (ends[False], ends[True]):
+                        res = self._walk(gem, end, target, tol, st, counts)
+                        if res is not None:
+                            return res
+                    raise ConvergenceError(
+                        f"GEM cyclic_stress test: τ jumps across its target {target:.6g} Pa at the driven strain "
+                        f"increment {s:.6g} (an instability of the cell within the step)",
+                        residual=abs(r) / self.p, state=gem.cell())
+                s = newton if a < newton < b else 0.5 * (a + b)
+        raise ConvergenceError(
+            f"GEM cyclic_stress test: τ did not reach its target {target:.6g} Pa within {self.max_trials} trials "
+            f"(last error {abs(r):.3g} Pa, tolerance {tol:.3g} Pa)", residual=abs(r) / self.p, state=gem.cell())
+
+    def _walk(self, gem, end, target, tol, st, counts, trials=12):
+        """Where τ jumps across the target between two trials (two branches of equilibria from
+        the committed state), Newton's method along one branch from its trial ``end`` (s, r,
+        dτ/ds, the kept trial), each trial starting from the one before: the branch's state at
+        the target, committed, or None where the branch does not get there."""
+        s, r, g, kept = end
+        gem.restore_trial(kept)
+        for _ in range(trials):
+            if not (math.isfinite(g) and g * self._slope(st["initial"]["initial_tangent"], 0.0) > 0):
+                return None
+            s -= r / g
+            st["trials"] += 1
+            try:
+                res = gem.trial(self._increment(s))
+            except ConvergenceError:
+                return None
+            for n in counts:
+                if n != "substeps":
+                    counts[n] += getattr(res, n)
+            r, g = self._tau(res.stress) - target, self._slope(res.tangent, s)
+            if abs(r) <= tol:
+                gem.commit()
+                st["slope"] = g
+                return res
+        return None
+
+    def after_step(self, k, result, st):
+        st["log"][-1]["trials"] = st.get("trials", 1)
+        rows = st["rows"]
+        if st.get("liquefaction") is None:
+            window = [r[self.column] for r in rows[max(0, k - self.per):]]
+            criterion = ("pore pressure" if rows[-1]["p"] <= self.liquefied_ratio * rows[0]["p"] else
+                         "strain" if max(window) - min(window) >= self.strain_limit else None)
+            if criterion:
+                st["liquefaction"] = {"criterion": criterion, "step": k, "cycle": k / self.per}
+        if self.stop and st.get("liquefaction"):
+            st["done"] = True
+
+    def summarize(self, curve, st):
+        s = super().summarize(curve, st)
+        tau, _ = curves.cyclic_shear(curve, self.shear)
+        n = len(tau)
+        liq = st.get("liquefaction") or {}
+        trials = [l.get("trials", 1) for l in st["log"]]
+        s.update({"strain_limit": self.strain_limit, "stress_tol": self.stress_tol,
+                  "max_stress_error": float(np.max(np.abs(tau[1:] - self.path[1:n])) / self.p) if n > 1 else 0.0,
+                  "liquefaction_criterion": liq.get("criterion"), "liquefaction_cycle": liq.get("cycle"),
+                  "flow_tau_reached": liq.get("tau_reached"),
+                  "trials": int(sum(trials)), "trials_per_step": float(np.mean(trials)) if trials else 0.0,
+                  "stopped_at_liquefaction": bool(st.get("done") and liq)})
+        return s
+
+    def plot(self, curve, path):
+        plot_cyclic(curve, self.per, path, f"GEM stress-controlled cyclic undrained ({self.shear} shear), "
+                                           f"{self.cell.n_grains} grains, p0 = {self.p / 1e6:.4g} MPa, "
+                                           f"τa/p0 = {self.amplitude:.3g}", self.shear)
 
 
 #: Columns of a cyclic test's per-cycle CSV (:func:`yade_fe2.curves.cyclic_summary`).
@@ -855,6 +1076,55 @@ def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, o
     """
     return _Cyclic(cell, amplitude, cycles, steps_per_cycle, pressure, options, out, progress, resume,
                    stop_at_liquefaction, liquefied_ratio, shear).run()
+
+
+def cyclic_stress(cell, stress_ratio=0.2, cycles=20, steps_per_cycle=40, pressure=None, options=None, out=None,
+                  progress=None, resume=False, *, strain_limit=0.05, stop_at_liquefaction=True, liquefied_ratio=0.05,
+                  shear="axial", stress_tol=1e-6):
+    """Stress-controlled cyclic undrained (constant-volume) test of ``cell`` by GEM: the cyclic
+    triaxial (``shear="axial"``) or cyclic simple shear (``"simple"``) test at a fixed cyclic
+    stress ratio, whose cycles to liquefaction make the liquefaction resistance curve.
+
+    The cell is first consolidated isotropically to ``σ = (-p0, -p0, 0)``. The shear stress of
+    :func:`yade_fe2.curves.cyclic_shear` (``τ = (σxx - σyy)/2``, positive in axial compression,
+    or ``τ = σxy``) then follows a triangular wave of amplitude ``τa = stress_ratio × p0``,
+    0 → +τa → -τa → 0, in ``steps_per_cycle`` equal steps per cycle. Each step is a
+    constant-volume step of :func:`cyclic` (area held exactly) whose driven strain increment
+    (``Δε_yy`` or ``Δγ_xy``) is solved so that ``|τ - τ*| <= stress_tol × p0``: Newton's method on
+    the exact tangent over strain-controlled trials from the committed state, with bisection once
+    the target is bracketed. Every step ends in static equilibrium.
+
+    Liquefaction, the first of: ``p <= liquefied_ratio × p0`` (``"pore pressure"``); a double
+    amplitude of the driven strain (``ε_yy`` or ``γ_xy``, over the last cycle's rows) of at least
+    ``strain_limit`` (``"strain"``; 5 % by default, the laboratory criterion); or ``"flow"``: no
+    driven strain increment up to ``strain_limit`` brings τ to its target (the cell's shear
+    strength has fallen below τa), which ends the test whatever ``stop_at_liquefaction``. The
+    test stops at the first unless ``stop_at_liquefaction`` is False.
+
+    Parameters
+    ----------
+    cell, options, out, progress, resume, liquefied_ratio, shear :
+        As :func:`cyclic` (the files are ``gem_cyclic_stress.*`` and ``gem_cyclic_stress_cycles.csv``).
+    stress_ratio : float
+        The cyclic stress ratio ``τa/p0``, in (0, 1).
+    cycles, steps_per_cycle :
+        Cycles at most, and steps per cycle (a multiple of 4).
+    strain_limit : float
+        Double amplitude of the driven strain at liquefaction, and the largest driven strain
+        increment of one step, in (0, 0.5].
+    stress_tol : float
+        Tolerance on τ relative to p0, in (0, 0.01].
+
+    Returns
+    -------
+    dict
+        As :func:`cyclic`; the summary adds ``liquefaction_criterion`` and ``liquefaction_cycle``
+        (the fractional cycle ``N_L``, or None), ``flow_tau_reached`` (where it flowed: the τ of
+        its trials closest to the target, the cell's strength there), ``max_stress_error`` (max ``|τ - τ*|/p0`` over the rows), ``trials`` and
+        ``trials_per_step`` (strain-controlled trials of the steps).
+    """
+    return _CyclicStress(cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
+                         strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol).run()
 
 
 # -- consolidation ----------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ Examples::
     yade-fe2 cell shear --cell cell.npz --gamma 0.1 --steps 100 --normal-stress 2e5
     yade-fe2 cell undrained --cell cell.npz --axial-strain 0.05 --steps 50 --pressure 2e5
     yade-fe2 cell cyclic --cell cell.npz --amplitude 1e-3 --cycles 10 --steps-per-cycle 40 [--shear simple]
+    yade-fe2 cell cyclic --cell cell.npz --stress-ratio 0.15 --cycles 30 [--strain-limit 0.05]
     yade-fe2 cell micro out/cells/point_00007_step_0009.npz out/cells/point_00007_step_0010.npz --out micro.png
 
 Each writes ``<out>/gem_<test>.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`, as
@@ -68,10 +69,13 @@ def add_parser(sub):
     y = csub.add_parser("cyclic", help="cyclic undrained (constant-volume) test: εyy (or γxy) cycled, area held",
                         description="Strain-controlled cyclic undrained test by GEM: isotropic consolidation "
                         "to p0, then εyy cycled 0 -> -a -> +a -> 0 with the cell's area held and γxy = 0 (or, with "
-                        "--shear simple, γxy cycled at constant area), every step in static equilibrium; shear modulus, damping and pore pressure ratio cycle by cycle "
-                        "(gem_cyclic_cycles.csv), cyclic liquefaction.")
+                        "--shear simple, γxy cycled at constant area), every step in static equilibrium; shear "
+                        "modulus, damping and pore pressure ratio cycle by cycle (gem_cyclic_cycles.csv), cyclic "
+                        "liquefaction. With --stress-ratio the test is stress-controlled (gem_cyclic_stress.*): "
+                        "the shear stress cycled at that ratio of p0 until liquefaction (p <= 5 %% of p0, a double "
+                        "amplitude strain of --strain-limit, or flow).")
     _common(y, None, steps=False)
-    cyclic_options(y, "--steps-per-cycle", "GEM steps per cycle")
+    cyclic_options(y, "--steps-per-cycle", "GEM steps per cycle", stress=True)
     y.add_argument("--pressure", type=float, default=None, metavar="PA",
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
     y.set_defaults(run=run_cyclic)
@@ -146,7 +150,7 @@ def _solver_work(s):
 
 #: The summary keys that say what a test did, kept in a saved cell's provenance.
 _TEST_PARAMETERS = ("pressure", "lateral_stress", "normal_stress", "axial_strain", "gamma", "amplitude",
-                    "cycles_asked", "shear")
+                    "stress_ratio", "strain_limit", "cycles_asked", "shear")
 
 
 def _check_saves(args):
@@ -227,17 +231,43 @@ def run_cyclic(args):
     from .. import elementtests
     from .dem import cyclic_line
 
+    if args.stress_ratio is not None:
+        return _run_cyclic_stress(args)
+    amplitude = 1e-3 if args.amplitude is None else args.amplitude
     cell, options = _setup(args)
-    res = elementtests.cyclic(cell, args.amplitude, args.cycles, args.steps_per_cycle, args.pressure, options,
+    res = elementtests.cyclic(cell, amplitude, args.cycles, args.steps_per_cycle, args.pressure, options,
                               args.out, _progress(args, "gem cyclic"), args.resume,
                               stop_at_liquefaction=not args.no_stop, shear=args.shear)
     s = res["summary"]
     if not args.json:
-        print(f"GEM cyclic undrained ({args.shear} shear) of {s['n_grains']} grains, ±{args.amplitude:g}, "
+        print(f"GEM cyclic undrained ({args.shear} shear) of {s['n_grains']} grains, ±{amplitude:g}, "
               f"{args.steps_per_cycle} steps per cycle: " + _solver_work(s))
         print(f"  {cyclic_line(s)} (initial tangent: G = {s['shear_modulus_tangent'] / 1e6:.4g} MPa)  "
               f"-> {res['files']['csv']}, {res['files']['cycles_csv']}")
     return _report(args, res, "cyclic")
+
+
+def _run_cyclic_stress(args):
+    from .. import elementtests
+    from .dem import cyclic_line
+
+    if args.amplitude is not None:
+        raise InputError("give --amplitude (strain control) or --stress-ratio (stress control), not both")
+    cell, options = _setup(args)
+    res = elementtests.cyclic_stress(cell, args.stress_ratio, args.cycles, args.steps_per_cycle, args.pressure,
+                                     options, args.out, _progress(args, "gem cyclic (stress)"), args.resume,
+                                     strain_limit=args.strain_limit, stop_at_liquefaction=not args.no_stop,
+                                     shear=args.shear)
+    s = res["summary"]
+    if not args.json:
+        crit = s["liquefaction_criterion"]
+        print(f"GEM stress-controlled cyclic undrained ({args.shear} shear) of {s['n_grains']} grains, "
+              f"τa/p0 = {args.stress_ratio:g}, {args.steps_per_cycle} steps per cycle ({s['trials_per_step']:.2f} "
+              "trials a step): " + _solver_work(s))
+        print(f"  {cyclic_line(s)}; " + (f"liquefaction ({crit}) at N_L = {s['liquefaction_cycle']:.3f} cycles"
+                                         if crit else f"no liquefaction in {s['steps_done'] / args.steps_per_cycle:g} cycles")
+              + f"  -> {res['files']['csv']}, {res['files']['cycles_csv']}")
+    return _report(args, res, "cyclic_stress")
 
 
 def run_consolidate(args):

@@ -74,14 +74,22 @@ def _pressure(p):
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
 
 
-def cyclic_options(p, per, per_help):
+def cyclic_options(p, per, per_help, stress=False):
     """The options of a cyclic test (GEM's ``cell cyclic``, DEM's ``dem cyclic``); ``per`` names
-    the points per cycle (``--steps-per-cycle``, ``--points-per-cycle``)."""
+    the points per cycle (``--steps-per-cycle``, ``--points-per-cycle``). ``stress``: also the
+    stress control's ``--stress-ratio`` and ``--strain-limit`` (GEM), with ``--amplitude`` then
+    None unless given."""
     p.add_argument("--shear", choices=("axial", "simple"), default="axial",
                    help="axial: εyy cycled with the area held (the 2D cyclic triaxial test); simple: γxy cycled "
                    "(cyclic simple shear) (default axial)")
-    p.add_argument("--amplitude", type=float, default=1e-3,
+    p.add_argument("--amplitude", type=float, default=None if stress else 1e-3,
                    help="amplitude of the driven strain, -εyy or γxy (default 1e-3)")
+    if stress:
+        p.add_argument("--stress-ratio", type=float, default=None, metavar="CSR",
+                       help="stress control instead: the shear stress τ cycled at the cyclic stress ratio "
+                       "τa/p0 = CSR (τ = (σxx - σyy)/2 or σxy), the driven strain solved for it every step")
+        p.add_argument("--strain-limit", type=float, default=0.05,
+                       help="with --stress-ratio: double amplitude of the driven strain at liquefaction (default 0.05)")
     p.add_argument("--cycles", type=int, default=10, help="number of cycles (default 10)")
     p.add_argument(per, type=int, default=40, help=f"{per_help}, a multiple of 4 (default 40)")
     p.add_argument("--no-stop", action="store_true",
