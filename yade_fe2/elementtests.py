@@ -789,15 +789,16 @@ class _CyclicStress(_Cyclic):
     max_cuts = 4
 
     def __init__(self, cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
-                 strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol):
-        for name, v, hi in (("strain_limit", strain_limit, 0.5), ("stress_tol", stress_tol, 1e-2)):
+                 strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol, snap_tol):
+        for name, v, lo, hi in (("strain_limit", strain_limit, 0, 0.5), ("stress_tol", stress_tol, 0, 1e-2),
+                                ("snap_tol", snap_tol, None, 0.1)):
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
-                    math.isfinite(v) and 0 < v <= hi):
-                raise InputError(f"{name} must be in (0, {hi:g}], got {v!r}")
-        self.strain_limit, self.stress_tol = float(strain_limit), float(stress_tol)
+                    math.isfinite(v) and (v >= 0 if lo is None else v > lo) and v <= hi):
+                raise InputError(f"{name} must be in {'[0' if lo is None else '(0'}, {hi:g}], got {v!r}")
+        self.strain_limit, self.stress_tol, self.snap_tol = float(strain_limit), float(stress_tol), float(snap_tol)
         super().__init__(cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
                          stop_at_liquefaction, liquefied_ratio, shear,
-                         {"strain_limit": self.strain_limit, "stress_tol": self.stress_tol})
+                         {"strain_limit": self.strain_limit, "stress_tol": self.stress_tol, "snap_tol": self.snap_tol})
         self.path = curves.cyclic_path(self.amplitude * self.p, self.cycles, self.per, "simple")
         self.column = "eyy" if shear == "axial" else "gxy"
 
@@ -876,7 +877,7 @@ class _CyclicStress(_Cyclic):
         direction = math.copysign(1.0, -r0 * elastic)  # the sense of s that moves τ towards the target
         lo, hi = 0.0, None  # lo: the largest |s| with r of r0's sign; hi: one with the other sign
         s = -r0 / slope
-        failures, best, ends = 0, -math.inf, {}
+        failures, best, ends, last = 0, -math.inf, {}, math.inf
         for _ in range(self.max_trials):
             st["trials"] += 1
             try:
@@ -901,9 +902,10 @@ class _CyclicStress(_Cyclic):
                 lo = s
             else:
                 hi = s
-            ends[r * r0 > 0] = (s, r, g, gem.kept_trial())
+            ends[r * r0 > 0] = (s, r, g, gem.kept_trial(), res)
             newton = s - r / g if g != 0.0 else math.nan
-            if hi is None:  # not bracketed: Newton while it heads on (at most 4 times further), else doubling
+            if hi is None:  # not bracketed: Newton while it heads on and halves |τ - τ*|, at most 4 times
+                # further, else doubling (a plateau of τ that the tangent does not see)
                 if abs(s) >= self.strain_limit:
                     st["done"] = True
                     st["liquefaction"] = {"criterion": "flow", "step": k - 1, "cycle": (k - 1) / self.per,
@@ -911,6 +913,8 @@ class _CyclicStress(_Cyclic):
                     return None
                 if not (math.isfinite(newton) and (newton - s) * direction > 0):
                     newton = 2.0 * s
+                elif abs(r) > 0.5 * last:
+                    newton = direction * max(abs(newton), 2.0 * abs(s))
                 s = direction * min(abs(newton), 4.0 * abs(s), self.strain_limit)
             else:
                 a, b = min(lo, hi), max(lo, hi)
@@ -919,11 +923,22 @@ class _CyclicStress(_Cyclic):
                         res = self._walk(gem, end, target, tol, st, counts)
                         if res is not None:
                             return res
+                    s, r, g, kept, res = ends[False]
+                    if abs(r) <= self.snap_tol * self.p:  # the equilibrium past the target: a snap
+                        gem.restore_trial(kept)
+                        gem.commit()
+                        st["slope"] = g
+                        st.setdefault("snaps", []).append({"step": k, "tau_target": target, "tau": target + r,
+                                                           "error": abs(r) / self.p})
+                        return res
                     raise ConvergenceError(
-                        f"GEM cyclic_stress test: τ jumps across its target {target:.6g} Pa at the driven strain "
-                        f"increment {s:.6g} (an instability of the cell within the step)",
+                        f"GEM cyclic_stress test: τ jumps across its target {target:.6g} Pa, from "
+                        f"{target + ends[True][1]:.6g} to {target + ends[False][1]:.6g} Pa, at the driven strain "
+                        f"increment {s:.6g} (two equilibria of the cell, neither at the target)",
                         residual=abs(r) / self.p, state=gem.cell())
-                s = newton if a < newton < b else 0.5 * (a + b)
+                # bisection where Newton leaves the bracket or did not halve |τ - τ*| (it can cycle)
+                s = newton if a < newton < b and abs(r) <= 0.5 * last else 0.5 * (a + b)
+            last = abs(r)
         raise ConvergenceError(
             f"GEM cyclic_stress test: τ did not reach its target {target:.6g} Pa within {self.max_trials} trials "
             f"(last error {abs(r):.3g} Pa, tolerance {tol:.3g} Pa)", residual=abs(r) / self.p, state=gem.cell())
@@ -933,7 +948,7 @@ class _CyclicStress(_Cyclic):
         the committed state), Newton's method along one branch from its trial ``end`` (s, r,
         dτ/ds, the kept trial), each trial starting from the one before: the branch's state at
         the target, committed, or None where the branch does not get there."""
-        s, r, g, kept = end
+        s, r, g, kept, _ = end
         gem.restore_trial(kept)
         for _ in range(trials):
             if not (math.isfinite(g) and g * self._slope(st["initial"]["initial_tangent"], 0.0) > 0):
@@ -977,6 +992,8 @@ class _CyclicStress(_Cyclic):
                   "liquefaction_criterion": liq.get("criterion"), "liquefaction_cycle": liq.get("cycle"),
                   "flow_tau_reached": liq.get("tau_reached"),
                   "trials": int(sum(trials)), "trials_per_step": float(np.mean(trials)) if trials else 0.0,
+                  "snaps": list(st.get("snaps", [])),
+                  "max_snap_error": max((x["error"] for x in st.get("snaps", [])), default=0.0),
                   "stopped_at_liquefaction": bool(st.get("done") and liq)})
         return s
 
@@ -1080,7 +1097,7 @@ def cyclic(cell, amplitude=1e-3, cycles=10, steps_per_cycle=40, pressure=None, o
 
 def cyclic_stress(cell, stress_ratio=0.2, cycles=20, steps_per_cycle=40, pressure=None, options=None, out=None,
                   progress=None, resume=False, *, strain_limit=0.05, stop_at_liquefaction=True, liquefied_ratio=0.05,
-                  shear="axial", stress_tol=1e-6):
+                  shear="axial", stress_tol=1e-6, snap_tol=5e-3):
     """Stress-controlled cyclic undrained (constant-volume) test of ``cell`` by GEM: the cyclic
     triaxial (``shear="axial"``) or cyclic simple shear (``"simple"``) test at a fixed cyclic
     stress ratio, whose cycles to liquefaction make the liquefaction resistance curve.
@@ -1114,17 +1131,26 @@ def cyclic_stress(cell, stress_ratio=0.2, cycles=20, steps_per_cycle=40, pressur
         increment of one step, in (0, 0.5].
     stress_tol : float
         Tolerance on τ relative to p0, in (0, 0.01].
+    snap_tol : float
+        Where τ jumps across its target between two equilibria of the cell (at strain increments
+        that bisection brings together to round-off, and Newton's method along either branch
+        does not reach the target), the step ends in the equilibrium past the target if it misses
+        it by at most ``snap_tol × p0`` (a *snap*, listed in the summary's ``snaps``), as a
+        servo-controlled test overshoots at a collapse; else, or with 0, the step's change of τ is
+        halved (4 times at most) and the test stops with ConvergenceError if that does not help.
 
     Returns
     -------
     dict
         As :func:`cyclic`; the summary adds ``liquefaction_criterion`` and ``liquefaction_cycle``
         (the fractional cycle ``N_L``, or None), ``flow_tau_reached`` (where it flowed: the τ of
-        its trials closest to the target, the cell's strength there), ``max_stress_error`` (max ``|τ - τ*|/p0`` over the rows), ``trials`` and
+        its trials closest to the target, the cell's strength there), ``max_stress_error`` (max
+        ``|τ - τ*|/p0`` over the rows, snaps included), ``snaps`` (``step``, ``tau_target``,
+        ``tau``, ``error`` over p0 of each) and ``max_snap_error``, ``trials`` and
         ``trials_per_step`` (strain-controlled trials of the steps).
     """
     return _CyclicStress(cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,
-                         strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol).run()
+                         strain_limit, stop_at_liquefaction, liquefied_ratio, shear, stress_tol, snap_tol).run()
 
 
 # -- consolidation ----------------------------------------------------------------------------------
