@@ -191,6 +191,22 @@ def test_undrained_study_gem_against_dem_dense_and_loose(tmp_path):
         assert os.path.exists(os.path.join(res["results"], name))
 
 
+def test_liquefaction_study_flow_of_a_loose_cell_and_stress_on_target(tmp_path):
+    """Quick liquefaction study (50-grain cells of seed 1): every row's τ on its target to 1e-6 p0
+    at constant volume; the loose cell flows in its second cycle at τa/p0 = 0.15 and not at 0.1;
+    the dense cell does not liquefy at 0.3."""
+    import liquefaction_study
+
+    res = liquefaction_study.main(["--quick", "--results", str(tmp_path)])
+    assert res["max_stress_error_without_snaps"] <= 1e-6 and res["stopped"] == 0
+    runs = {(r["kind"], r["csr"]): r for r in res["runs"]}
+    assert runs[("loose", 0.15)]["criterion"] == "flow" and 1.0 < runs[("loose", 0.15)]["n_l"] < 2.0
+    assert runs[("loose", 0.1)]["n_l"] is None and runs[("loose", 0.1)]["cycles_reached"] == 6
+    assert runs[("dense", 0.3)]["n_l"] is None and all(r["max_ev"] < 1e-12 for r in res["runs"])
+    for name in ("table.md", "table.json", "resistance.png"):
+        assert os.path.exists(os.path.join(res["results"], name))
+
+
 def test_cyclic_study_gem_against_dem_degradation_and_loose(tmp_path):
     """Quick cyclic study (50-grain cells, seed 1, DEM at I = 1e-4): on the dense cell GEM and DEM
     agree on G/Gmax, the modulus falls and the damping rises from ±0.01 % to ±0.1 %; the loose

@@ -7,7 +7,7 @@ Runs, in turn, structure_study.py, particle_count_study.py and spring_study.py (
 from its caches in validation/work/, each runnable alone, progress on stderr), then writes the
 report: per study its figures, its tables, and a table of each of the paper's numbers beside
 ours with the difference and its cause. The results of the longer studies (gem_vs_dem.py,
-undrained_study.py, cyclic_study.py, bench_cell.py, bench_fe2.py (also with the cells' solver options restart_first=false and
+undrained_study.py, cyclic_study.py, liquefaction_study.py, bench_cell.py, bench_fe2.py (also with the cells' solver options restart_first=false and
 path_first=true), fe2_trial_profile.py (also on the whole path, with and without them),
 grow_after_study.py, peer_study.py, fe2_biaxial_study.py, mesh_study.py,
 specimen_dem_study.py, footing_study.py: :data:`EXISTING`) are included
@@ -328,6 +328,7 @@ EXISTING = (
     ("gem_vs_dem.py", ("gem_vs_dem", "table.md")),
     ("undrained_study.py", ("undrained_study", "table.md")),
     ("cyclic_study.py", ("cyclic_study", "table.md")),
+    ("liquefaction_study.py", ("liquefaction_study", "table.md")),
     ("localization_study.py", ("localization", "table.md")),
     ("bench_cell.py", ("bench_cell.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),
@@ -361,6 +362,7 @@ QUICK = (
     ("gem_vs_dem.py --quick", ("gem_vs_dem_quick", "table.md")),
     ("undrained_study.py --quick", ("undrained_study_quick", "table.md")),
     ("cyclic_study.py --quick", ("cyclic_study_quick", "table.md")),
+    ("liquefaction_study.py --quick", ("liquefaction_study_quick", "table.md")),
     ("localization_study.py --quick", ("localization_quick", "table.md")),
     ("bench_cell.py --quick", ("bench_cell_quick.md",)),
     ("bench_fe2.py --quick", ("bench_fe2_quick.md",)),

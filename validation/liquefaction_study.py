@@ -1,0 +1,171 @@
+#!/usr/bin/python3
+"""Stress-controlled cyclic undrained tests by GEM: cycles to liquefaction against the cyclic
+stress ratio (the liquefaction resistance curve) of loose and dense 200-grain cells.
+
+    /usr/bin/python3 validation/liquefaction_study.py [--quick] [--fresh]
+
+:func:`yade_fe2.elementtests.cyclic_stress` in axial shear: the shear stress
+``τ = (σxx - σyy)/2`` on a triangular wave of ``CSR × p0`` (compression first) at constant volume
+from p0 = 0.2 MPa, 40 steps per cycle, every step in static equilibrium (cells to 1e-8) with τ
+on its target to 1e-6 p0, up to :data:`CYCLES` cycles. Liquefaction is the first of
+``p <= 5 %`` of p0, a double amplitude axial strain of 5 %, or flow (no strain increment up
+to 5 % brings τ to its target). Cells:
+
+- *loose* (packed with contact friction 30°, then 25°: those of ``undrained_study.py``), seeds
+  1–3, at each CSR of :data:`LOOSE_CSR`; seed 1 also at 80 steps per cycle (the step size);
+- *dense* (packed frictionless: those of ``gem_vs_dem.py``), seeds 1–3, at :data:`DENSE_CSR`.
+
+Where τ jumps across its target between two equilibria of the cell, the step ends in the one
+past it if that misses the target by at most 5e-3 p0 (a *snap*, counted in the table); a test
+that stops on an instability the stress control cannot cross is listed with its failure and
+counts as "no liquefaction up to" the cycle it reached.
+
+``--quick``: 50-grain cells of seed 1, two CSRs each, 6 cycles of 16 steps. Writes
+``validation/results/liquefaction_study[_quick]/``: ``table.md``, ``table.json``,
+``resistance.png`` (CSR against N_L) and each run's per-cycle CSV. GEM runs are cached in
+validation/work/ (keyed by the solver build); ``--fresh`` recomputes them.
+"""
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+from undrained_study import loose_cell  # noqa: E402
+
+LOOSE_CSR = (0.06, 0.07, 0.08, 0.09, 0.10, 0.12)
+DENSE_CSR = (0.2, 0.3, 0.4)
+CYCLES = 30
+P0 = 2e5
+
+
+def run(cell, tag, csr, cycles, per, work):
+    from yade_fe2 import elementtests
+
+    C.log(f"GEM {tag}: CSR {csr:g}, up to {cycles} cycles of {per} steps ...")
+    return C.element_test(elementtests.cyclic_stress, cell, csr, cycles, per, pressure=P0, resume=True,
+                          out=os.path.join(work, f"gem_{tag}_csr{csr:g}_c{cycles}_{per}"))
+
+
+def figures(res, per):
+    """One table row's figures of a run."""
+    s, c = res["summary"], res["curve"]
+    cyc = s.get("cycles") or []
+    return {"n_l": s.get("liquefaction_cycle"), "criterion": s.get("liquefaction_criterion"),
+            "cycles_reached": (len(c["p"]) - 1) / per, "ru_max": float(1.0 - np.min(c["p"]) / c["p"][0]),
+            "gamma_first": cyc[0]["gamma_amplitude"] if cyc else None,
+            "gamma_last": cyc[-1]["gamma_amplitude"] if cyc else None,
+            "max_stress_error": s.get("max_stress_error"), "max_ev": float(np.max(np.abs(c["ev"]))),
+            "snaps": len(s.get("snaps", [])), "max_snap_error": s.get("max_snap_error", 0.0),
+            "trials_per_step": s.get("trials_per_step"), "wall_time": s.get("wall_time"),
+            "failure": res["failure"]}
+
+
+def plot_resistance(table, cycles, path, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    marks = {"loose": "o", "dense": "s"}
+    for i, key in enumerate(sorted({(r["kind"], r["seed"], r["steps_per_cycle"]) for r in table})):
+        kind, seed, per = key
+        rows = sorted((r for r in table if (r["kind"], r["seed"], r["steps_per_cycle"]) == key), key=lambda r: r["csr"])
+        done = [(r["n_l"], r["csr"]) for r in rows if r["n_l"] is not None]
+        none = [(r["cycles_reached"], r["csr"]) for r in rows if r["n_l"] is None]
+        label = f"{kind} seed {seed}" + ("" if per == 40 else f", {per} steps/cycle")
+        line, = ax.plot(*zip(*done), marks[kind] + "-", label=label) if done else ax.plot([], [], marks[kind], label=label)
+        if none:
+            ax.plot(*zip(*none), marks[kind], mfc="none", color=line.get_color())
+            for x, y in none:
+                ax.annotate("", (x * 1.6, y), (x, y), arrowprops=dict(arrowstyle="->", color=line.get_color()))
+    ax.set_xscale("log")
+    ax.set_xlabel("cycles to liquefaction N_L (open, arrow: none up to there)")
+    ax.set_ylabel("cyclic stress ratio τa / p0")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="50-grain cells of seed 1, two CSRs each, 6 short cycles")
+    ap.add_argument("--fresh", action="store_true", help="recompute the cached runs")
+    ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
+    args = ap.parse_args(argv)
+    q = args.quick
+    n, seeds = (50, (1,)) if q else (200, (1, 2, 3))
+    loose_csr, dense_csr = ((0.1, 0.15), (0.2, 0.3)) if q else (LOOSE_CSR, DENSE_CSR)
+    cycles, per, finer = (6, 16, ()) if q else (CYCLES, 40, (80,))
+    name = "liquefaction_study_quick" if q else "liquefaction_study"
+    t0 = time.perf_counter()
+    work = C.build_work_folder(name, fresh=args.fresh)
+    loose_work = os.path.join(C.WORK, ("undrained_study_quick" if q else "undrained_study") + "_dem")
+    os.makedirs(loose_work, exist_ok=True)
+    results = os.path.join(args.results or C.RESULTS, name)
+    os.makedirs(results, exist_ok=True)
+
+    from yade_fe2.elementtests import write_cycles
+
+    table = []
+    for kind, csrs in (("loose", loose_csr), ("dense", dense_csr)):
+        for seed in seeds:
+            cell = loose_cell(n, seed, loose_work) if kind == "loose" else C.cached_cell(n, seed)
+            tag = f"{kind}_s{seed}_n{n}"
+            for steps in (per,) + (finer if kind == "loose" and seed == 1 else ()):
+                for csr in csrs:
+                    res = run(cell, tag, csr, cycles, steps, work)
+                    table.append(dict(figures(res, steps), kind=kind, seed=seed, csr=csr, steps_per_cycle=steps))
+                    if res["summary"].get("cycles"):
+                        write_cycles(res["summary"]["cycles"], os.path.join(results, f"{tag}_csr{csr:g}_{steps}_cycles.csv"))
+
+    plot_resistance(table, cycles, os.path.join(results, "resistance.png"),
+                    f"{n}-grain cells, p0 = 0.2 MPa, GEM stress-controlled cyclic undrained (axial shear)")
+
+    def nl(r):
+        if r["n_l"] is not None:
+            return f"{r['n_l']:.3g} ({r['criterion']})"
+        return f"none in {r['cycles_reached']:.3g}" + (" (stopped)" if r["failure"] else "")
+
+    rows = [[r["kind"], r["seed"], f"{r['csr']:g}", r["steps_per_cycle"], nl(r), f"{r['ru_max']:.3f}",
+             C.fmt(None if r["gamma_first"] is None else 100 * r["gamma_first"], ".3g"),
+             C.fmt(None if r["gamma_last"] is None else 100 * r["gamma_last"], ".3g"),
+             f"{r['max_stress_error']:.1e}" if r["max_stress_error"] is not None else "-", f"{r['max_ev']:.0e}",
+             f"{r['snaps']}" + (f" ({r['max_snap_error']:.1e})" if r["snaps"] else ""),
+             f"{r['trials_per_step']:.2f}" if r["trials_per_step"] else "-", f"{r['wall_time']:.1f}",
+             (r["failure"] or "")[:160]] for r in table]
+    stopped = [r for r in table if r["failure"]]
+    errors = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None]
+    clean = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None and not r["snaps"]]
+    snaps = [r for r in table if r["snaps"]]
+    md = [f"# Liquefaction resistance by GEM (stress-controlled cyclic undrained tests)\n",
+          f"Run {time.strftime('%Y-%m-%d %H:%M')}; GEM build {C.solver_key()}; {n}-grain cells at p0 = 0.2 MPa, axial "
+          f"shear, {per} steps per cycle, up to {cycles} cycles; τ on its target to 1e-6 p0, cells to 1e-8. "
+          "N_L: the cycle of liquefaction (p <= 5 % of p0, 5 % double amplitude axial strain, or flow). "
+          "γa: the shear strain amplitude εxx - εyy of the first and last complete cycles.\n",
+          C.md_table(["cells", "seed", "CSR", "steps/cycle", "N_L", "r_u max", "γa first [%]", "γa last [%]",
+                      "max |τ - τ*|/p0", "max |εv|", "snaps (max error/p0)", "trials/step", "wall [s]", "stopped by"],
+                     rows),
+          "",
+          f"- Largest stress error of the tests without a snap: {max(clean, default=0.0):.2e} p0; over all rows "
+          f"{max(errors):.2e} p0. {sum(r['snaps'] for r in snaps)} snaps in {len(snaps)} of {len(table)} tests (τ jumps "
+          "across its target between two equilibria: the step ends in the one past it, within 5e-3 p0); "
+          f"{len(stopped)} tests stopped on an instability the stress control could not cross.",
+          "", f"Wall time of the study: {time.perf_counter() - t0:.0f} s (cached runs not recomputed)."]
+    with open(os.path.join(results, "table.md"), "w") as f:
+        f.write("\n".join(md) + "\n")
+    result = {"runs": table, "results": results, "max_stress_error": max(errors),
+              "max_stress_error_without_snaps": max(clean, default=0.0), "stopped": len(stopped)}
+    return C.finish_study(result, os.path.join(results, "table.json"), "\n".join(md), "liquefaction_study.py", argv, t0)
+
+
+if __name__ == "__main__":
+    main()
