@@ -1,6 +1,7 @@
 """Stress-controlled cyclic undrained tests of one cell by GEM (``elementtests.cyclic_stress``):
 the shear stress on its wave at every row with the volume held, the strain path it found
-replayed strain-controlled to the same stresses, the elastic range against the exact tangent,
+replayed strain-controlled to the same stresses, and by YADE DEM to the same targets, the
+elastic range against the exact tangent,
 a loose cell flowing and the strain criterion, resume, the command line and bad input."""
 import json
 import subprocess
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import StopTest, csv_without_wall_time, stop_after
 
-from yade_fe2 import curves, elementtests
+from yade_fe2 import curves, dem, elementtests
 from yade_fe2.errors import InputError
 from yade_fe2.gem import GemCell
 
@@ -57,6 +58,25 @@ def test_the_strain_path_found_replayed_strain_controlled_gives_the_same_stresse
     for k in range(1, len(strain)):
         r = gem.step(strain[k] - strain[k - 1])
         np.testing.assert_allclose(r.stress, stress[k], rtol=0, atol=1e-6 * p0)
+
+
+@pytest.mark.parametrize("shear", ["axial", "simple"])
+def test_yade_dem_along_the_strain_path_found_meets_the_stress_targets(cell50, axial, shear):
+    """YADE's dynamic DEM on the same packing, driven through the strains GEM found
+    (``dem.constant_volume_path``): its τ is on GEM's targets within 2 % of τa, and p within 0.2 %."""
+    g = axial if shear == "axial" else elementtests.cyclic_stress(cell50, 0.2, cycles=2, steps_per_cycle=16,
+                                                                  shear="simple")
+    d = dem.constant_volume_path(cell50, g["curve"]["eyy" if shear == "axial" else "gxy"], shear=shear,
+                                 inertial_number=1e-4)
+    p0 = g["summary"]["pressure"]
+    assert len(d["curve"]["p"]) == 33 and d["summary"]["shear"] == shear and np.max(np.abs(d["curve"]["ev"])) < 1e-6
+    tau = [curves.cyclic_shear(c, shear)[0] for c in (g["curve"], d["curve"])]
+    assert np.max(np.abs(tau[1] - tau[0])) < 0.02 * 0.2 * p0
+    assert np.max(np.abs(d["curve"]["p"] - g["curve"]["p"])) < 2e-3 * p0
+    with pytest.raises(InputError, match="path must be"):
+        dem.constant_volume_path(cell50, [0.0, 1e-3, 1e-3])
+    with pytest.raises(InputError, match="shear must be one of"):
+        dem.constant_volume_path(cell50, [0.0, 1e-3], shear="torsion")
 
 
 def test_elastic_range_matches_the_exact_tangent(cell50):

@@ -3,7 +3,9 @@
 :func:`biaxial` runs a drained biaxial test of a periodic cell, :func:`undrained` an undrained
 (constant-volume) one (the cell's velocity gradient ``diag(-L_yy, L_yy)``, no servo), and
 :func:`cyclic` a strain-controlled cyclic undrained one (the same, ``L_yy`` reversed at the
-amplitude; or ``γ_xy`` cycled by a symmetric ``L_xy``, cyclic simple shear). The drained test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
+amplitude; or ``γ_xy`` cycled by a symmetric ``L_xy``, cyclic simple shear), and
+:func:`constant_volume_path` the same along any given path of the driven strain (a GEM
+stress-controlled test's, replayed). The drained test: ``ε_yy`` driven compressive at a constant (engineering) rate, ``σ_xx`` held at the lateral
 stress and ``σ_xy = 0`` by a servo on the symmetric velocity gradient of the cell (no cell
 rotation), ``ε_zz = 0``. The contact law is
 the cell's (linear springs of constant kn, kt; Coulomb friction; see :mod:`yade_fe2.yadeio`),
@@ -267,6 +269,35 @@ def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, 
                           amplitude=float(amplitude), cycles_asked=int(cycles), steps_per_cycle=int(points_per_cycle),
                           shear=shear,
                           stopped_at_liquefaction=bool(stop_at_liquefaction and c["p"][-1] <= liquefied_ratio * c["p"][0]))
+    return res
+
+
+def constant_volume_path(cell, path, pressure=None, strain_rate=None, *, inertial_number=1e-4, damping=0.2, out=None,
+                         density=2650.0, dt=None, consolidation_tol=2e-3, max_unbalanced=1e-2, shear="axial",
+                         progress=None):
+    """YADE DEM along a given path of the driven strain at constant volume, the control of
+    :func:`cyclic` with the row targets given: ``path`` holds ``ε_yy`` (``shear="axial"``) or
+    ``γ_xy`` (``"simple"``) at the rows, from 0, each different from the one before; the rate
+    is constant between them. Replaying the strains that a stress-controlled GEM test found
+    (:func:`yade_fe2.elementtests.cyclic_stress`, its curve's ``eyy`` or ``gxy``) checks its
+    stresses against DEM's on the same packing.
+
+    Other parameters as :func:`cyclic`. Returns ``curve`` (a row at each value of ``path``),
+    ``summary`` (as :func:`cyclic`'s before its cycle figures, plus ``pressure`` and ``shear``)
+    and ``path`` (the CSV)."""
+    if shear not in curves.CYCLIC_SHEARS:
+        raise InputError(f"shear must be one of {', '.join(map(repr, curves.CYCLIC_SHEARS))}, got {shear!r}")
+    targets = np.asarray(path, float).reshape(-1)
+    if len(targets) < 2 or not np.all(np.isfinite(targets)) or targets[0] != 0.0 or np.any(np.diff(targets) == 0.0) \
+            or np.max(np.abs(targets)) > 0.5:
+        raise InputError("path must be finite driven strains at the rows from 0, each different from the one before, "
+                         "within ±0.5 (e.g. a GEM curve's eyy or gxy column)")
+    pressure = _mean_pressure(cell, pressure)
+    res = _element_test(cell, targets, pressure, strain_rate, True, inertial_number=inertial_number, damping=damping,
+                        out=out, density=density, dt=dt, servo_interval=10, servo_tau=None,
+                        consolidation_tol=consolidation_tol, max_unbalanced=max_unbalanced, progress=progress,
+                        shear=shear == "simple")
+    res["summary"].update(pressure=float(pressure), shear=shear)
     return res
 
 
