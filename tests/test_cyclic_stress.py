@@ -148,6 +148,13 @@ def test_cli_stress_controlled_cyclic(cell50, tmp_path):
     assert s["liquefaction_criterion"] is None and s["max_stress_error"] <= 1e-6
     assert (tmp_path / "c" / "gem_cyclic_stress.png").stat().st_size > 0
     assert len((tmp_path / "c" / "gem_cyclic_stress_cycles.csv").read_text().splitlines()) == 2
+    p = subprocess.run([sys.executable, "-m", "yade_fe2", "dem", "cyclic", "--cell", path, "--replay",
+                        str(tmp_path / "c" / "gem_cyclic_stress.csv"), "--points-per-cycle", "8", "--shear", "simple",
+                        "--out", str(tmp_path / "d"), "--json"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d["cycles_done"] == 1 and d["replay"]["max_tau_difference_relative"] < 0.03
+    assert d["pressure"] == pytest.approx(s["initial_p"], rel=1e-12)
     p = subprocess.run([sys.executable, "-m", "yade_fe2", "cell", "cyclic", "--cell", path, "--stress-ratio", "0.2",
                         "--amplitude", "1e-3", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
                        timeout=120)

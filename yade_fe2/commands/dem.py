@@ -7,7 +7,9 @@ writes ``dem/dem_biaxial.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`),
 ``dem/dem_biaxial.png`` (stress ratio and volumetric strain against axial strain) and
 ``dem/dem_biaxial.json`` (the summary also printed with ``--json``); ``dem undrained`` writes
 ``dem_undrained.*`` (the PNG: q against axial strain, and the stress path q against p);
-``dem cyclic`` writes ``dem_cyclic.*`` and ``dem_cyclic_cycles.csv`` (one row per cycle).
+``dem cyclic`` writes ``dem_cyclic.*`` and ``dem_cyclic_cycles.csv`` (one row per cycle);
+``dem cyclic --replay gem/gem_cyclic_stress.csv`` drives DEM through the strains of a GEM
+cyclic curve (a stress-controlled test's) and reports how far its shear stress is from GEM's.
 """
 import json
 import os
@@ -50,6 +52,10 @@ def add_parser(sub):
     _common(c)
     cyclic_options(c, "--points-per-cycle", "rows of the curve per cycle")
     _pressure(c)
+    c.add_argument("--replay", default=None, metavar="GEM_CSV",
+                   help="drive εyy (or γxy) through the rows of a GEM cyclic curve instead (e.g. gem_cyclic_stress.csv "
+                   "of a stress-controlled test; --points-per-cycle its steps per cycle, p0 its first row's): DEM's "
+                   "shear stress against GEM's on the same packing")
     c.set_defaults(run=run_cyclic)
 
 
@@ -176,6 +182,8 @@ def run_cyclic(args):
     from .. import dem
     from ..elementtests import plot_cyclic, write_cycles
 
+    if args.replay:
+        return _run_replay(args)
     cell, csv, png, path = _prepare(args, "cyclic")
     res = dem.cyclic(cell, amplitude=args.amplitude, cycles=args.cycles, points_per_cycle=args.points_per_cycle,
                      pressure=args.pressure, strain_rate=args.strain_rate, inertial_number=args.inertial_number,
@@ -189,6 +197,41 @@ def run_cyclic(args):
         print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, ±{args.amplitude:g}: "
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print("  " + cyclic_line(s) + f"  -> {csv}, {cycles_csv}, {png}")
+    return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
+
+
+def _run_replay(args):
+    """``dem cyclic --replay``: DEM along the driven strains of a GEM cyclic curve, its per-cycle
+    figures, and the largest difference of τ from GEM's at the same rows."""
+    import numpy as np
+
+    from .. import curves, dem
+    from ..elementtests import plot_cyclic, write_cycles
+
+    if not os.path.isfile(args.replay):
+        raise InputError(f"--replay: no GEM curve {args.replay!r} (a gem_cyclic*.csv of yade-fe2 cell cyclic)")
+    gem = curves.read_curve(args.replay)
+    cell, csv, png, path = _prepare(args, "cyclic")
+    pressure = args.pressure if args.pressure is not None else float(gem["p"][0])
+    res = dem.constant_volume_path(cell, gem["eyy" if args.shear == "axial" else "gxy"], pressure,
+                                   strain_rate=args.strain_rate, inertial_number=args.inertial_number,
+                                   damping=args.damping, shear=args.shear, out=csv)
+    s = res["summary"]
+    s.update(curves.cyclic_summary(res["curve"], args.points_per_cycle, shear=args.shear))
+    tau = [curves.cyclic_shear(c, args.shear)[0] for c in (gem, res["curve"])]
+    s["replay"] = {"gem_curve": os.path.abspath(args.replay),
+                   "max_tau_difference": float(np.max(np.abs(tau[1] - tau[0]))),
+                   "max_tau_difference_relative": float(np.max(np.abs(tau[1] - tau[0])) / np.max(np.abs(tau[0])))}
+    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
+    write_cycles(s["cycles"], cycles_csv)
+    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM along GEM's strain path ({args.shear} shear), "
+                f"{cell.n_grains} grains, p0 = {pressure / 1e6:.3g} MPa", args.shear)
+    if not args.json:
+        print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains along the {len(tau[0]) - 1} rows "
+              f"of {args.replay}: {s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
+        print(f"  τ differs from GEM's by {s['replay']['max_tau_difference']:.4g} Pa at most "
+              f"({100 * s['replay']['max_tau_difference_relative']:.3g} % of its largest); " + cyclic_line(s)
+              + f"  -> {csv}, {cycles_csv}, {png}")
     return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
 
 
