@@ -15,6 +15,10 @@ to 5 % brings τ to its target). Cells:
   1–3, at each CSR of :data:`LOOSE_CSR`; seed 1 also at 80 steps per cycle (the step size);
 - *dense* (packed frictionless: those of ``gem_vs_dem.py``), seeds 1–3, at :data:`DENSE_CSR`.
 
+The seed-1 runs are checked against YADE's dynamic DEM (I = 1e-4) on the same packing, driven
+through the axial strains GEM's rows found (:func:`yade_fe2.dem.constant_volume_path`): its τ
+against GEM's targets, its p against GEM's.
+
 Where τ jumps across its target between two equilibria of the cell, the step ends in the one
 past it if that misses the target by at most 5e-3 p0 (a *snap*, counted in the table); a test
 that stops on an instability the stress control cannot cross is listed with its failure and
@@ -26,7 +30,6 @@ counts as "no liquefaction up to" the cycle it reached.
 validation/work/ (keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
-import math
 import os
 import sys
 import time
@@ -41,6 +44,7 @@ LOOSE_CSR = (0.06, 0.07, 0.08, 0.09, 0.10, 0.12)
 DENSE_CSR = (0.2, 0.3, 0.4)
 CYCLES = 30
 P0 = 2e5
+DEM_I = 1e-4
 
 
 def run(cell, tag, csr, cycles, per, work):
@@ -49,6 +53,30 @@ def run(cell, tag, csr, cycles, per, work):
     C.log(f"GEM {tag}: CSR {csr:g}, up to {cycles} cycles of {per} steps ...")
     return C.element_test(elementtests.cyclic_stress, cell, csr, cycles, per, pressure=P0, resume=True,
                           out=os.path.join(work, f"gem_{tag}_csr{csr:g}_c{cycles}_{per}"))
+
+
+def replay(cell, tag, csr, res, per, work):
+    """YADE DEM (I = 1e-4) along the axial strains the GEM run found (its rows), cached beside it;
+    None where GEM made no step."""
+    from yade_fe2 import dem
+
+    path = res["curve"]["eyy"]
+    if len(path) < 2:
+        return None
+    C.log(f"DEM {tag}: GEM's path at CSR {csr:g}, {len(path) - 1} rows ...")
+    return C.cached_run(os.path.join(work, f"dem_{tag}_csr{csr:g}_c{len(path) - 1}_{per}.pkl"),
+                        lambda: dem.constant_volume_path(cell, path, P0, inertial_number=DEM_I))
+
+
+def dem_figures(g, d, csr):
+    """DEM along GEM's path against GEM: the largest |Δτ| over τa and |Δp| over p0, and DEM's r_u."""
+    from yade_fe2 import curves
+
+    tg, td = (curves.cyclic_shear(c)[0] for c in (g["curve"], d["curve"]))
+    return {"dem_dtau": float(np.max(np.abs(td - tg)) / (csr * P0)),
+            "dem_dp": float(np.max(np.abs(d["curve"]["p"] - g["curve"]["p"])) / P0),
+            "dem_ru_max": float(1.0 - np.min(d["curve"]["p"]) / d["curve"]["p"][0]),
+            "dem_wall_time": d["summary"]["wall_time"]}
 
 
 def figures(res, per):
@@ -65,7 +93,7 @@ def figures(res, per):
             "failure": res["failure"]}
 
 
-def plot_resistance(table, cycles, path, title):
+def plot_resistance(table, path, title):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -123,11 +151,14 @@ def main(argv=None):
             for steps in (per,) + (finer if kind == "loose" and seed == 1 else ()):
                 for csr in csrs:
                     res = run(cell, tag, csr, cycles, steps, work)
-                    table.append(dict(figures(res, steps), kind=kind, seed=seed, csr=csr, steps_per_cycle=steps))
+                    row = dict(figures(res, steps), kind=kind, seed=seed, csr=csr, steps_per_cycle=steps)
+                    d = replay(cell, tag, csr, res, steps, work) if seed == 1 and steps == per else None
+                    row.update(dem_figures(res, d, csr) if d is not None else {})
+                    table.append(row)
                     if res["summary"].get("cycles"):
                         write_cycles(res["summary"]["cycles"], os.path.join(results, f"{tag}_csr{csr:g}_{steps}_cycles.csv"))
 
-    plot_resistance(table, cycles, os.path.join(results, "resistance.png"),
+    plot_resistance(table, os.path.join(results, "resistance.png"),
                     f"{n}-grain cells, p0 = 0.2 MPa, GEM stress-controlled cyclic undrained (axial shear)")
 
     def nl(r):
@@ -142,6 +173,9 @@ def main(argv=None):
              f"{r['snaps']}" + (f" ({r['max_snap_error']:.1e})" if r["snaps"] else ""),
              f"{r['trials_per_step']:.2f}" if r["trials_per_step"] else "-", f"{r['wall_time']:.1f}",
              (r["failure"] or "")[:160]] for r in table]
+    dem_rows = [[r["kind"], f"{r['csr']:g}", nl(r), f"{100 * r['dem_dtau']:.2f}", f"{100 * r['dem_dp']:.2f}",
+                 f"{r['ru_max']:.3f}", f"{r['dem_ru_max']:.3f}", f"{r['dem_wall_time']:.1f}"]
+                for r in table if "dem_dtau" in r]
     stopped = [r for r in table if r["failure"]]
     errors = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None]
     clean = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None and not r["snaps"]]
@@ -159,6 +193,11 @@ def main(argv=None):
           f"{max(errors):.2e} p0. {sum(r['snaps'] for r in snaps)} snaps in {len(snaps)} of {len(table)} tests (τ jumps "
           "across its target between two equilibria: the step ends in the one past it, within 5e-3 p0); "
           f"{len(stopped)} tests stopped on an instability the stress control could not cross.",
+          "", f"## YADE DEM along GEM's strain path (seed 1, I = {DEM_I:g})\n",
+          "DEM on the same packing driven through the axial strains of GEM's rows at constant volume "
+          "(`dem.constant_volume_path`): how far its τ is from GEM's targets, and its p from GEM's.\n",
+          C.md_table(["cells", "CSR", "GEM N_L", "max |τ_DEM - τ*| / τa [%]", "max |p_DEM - p_GEM| / p0 [%]",
+                      "GEM r_u max", "DEM r_u max", "DEM wall [s]"], dem_rows),
           "", f"Wall time of the study: {time.perf_counter() - t0:.0f} s (cached runs not recomputed)."]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(md) + "\n")

@@ -180,7 +180,6 @@ def run_undrained(args):
 
 def run_cyclic(args):
     from .. import dem
-    from ..elementtests import plot_cyclic, write_cycles
 
     if args.replay:
         return _run_replay(args)
@@ -189,15 +188,23 @@ def run_cyclic(args):
                      pressure=args.pressure, strain_rate=args.strain_rate, inertial_number=args.inertial_number,
                      damping=args.damping, stop_at_liquefaction=not args.no_stop, shear=args.shear, out=csv)
     s = res["summary"]
-    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
-    write_cycles(s["cycles"], cycles_csv)
-    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM cyclic undrained ({args.shear} shear), "
-                f"{cell.n_grains} grains, p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %", args.shear)
+    cycles_csv = _cyclic_files(args, res, png, f"DEM cyclic undrained ({args.shear} shear), {cell.n_grains} grains, "
+                               f"p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %")
     if not args.json:
         print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, ±{args.amplitude:g}: "
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print("  " + cyclic_line(s) + f"  -> {csv}, {cycles_csv}, {png}")
     return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
+
+
+def _cyclic_files(args, res, png, title):
+    """The per-cycle CSV and the PNG of a DEM cyclic run; returns the CSV's path."""
+    from ..elementtests import plot_cyclic, write_cycles
+
+    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
+    write_cycles(res["summary"]["cycles"], cycles_csv)
+    plot_cyclic(res["curve"], args.points_per_cycle, png, title, args.shear)
+    return cycles_csv
 
 
 def _run_replay(args):
@@ -206,7 +213,6 @@ def _run_replay(args):
     import numpy as np
 
     from .. import curves, dem
-    from ..elementtests import plot_cyclic, write_cycles
 
     if not os.path.isfile(args.replay):
         raise InputError(f"--replay: no GEM curve {args.replay!r} (a gem_cyclic*.csv of yade-fe2 cell cyclic)")
@@ -222,10 +228,8 @@ def _run_replay(args):
     s["replay"] = {"gem_curve": os.path.abspath(args.replay),
                    "max_tau_difference": float(np.max(np.abs(tau[1] - tau[0]))),
                    "max_tau_difference_relative": float(np.max(np.abs(tau[1] - tau[0])) / np.max(np.abs(tau[0])))}
-    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
-    write_cycles(s["cycles"], cycles_csv)
-    plot_cyclic(res["curve"], args.points_per_cycle, png, f"DEM along GEM's strain path ({args.shear} shear), "
-                f"{cell.n_grains} grains, p0 = {pressure / 1e6:.3g} MPa", args.shear)
+    cycles_csv = _cyclic_files(args, res, png, f"DEM along GEM's strain path ({args.shear} shear), "
+                               f"{cell.n_grains} grains, p0 = {pressure / 1e6:.3g} MPa")
     if not args.json:
         print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains along the {len(tau[0]) - 1} rows "
               f"of {args.replay}: {s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
