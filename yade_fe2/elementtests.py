@@ -1145,8 +1145,8 @@ def cyclic_stress(cell, stress_ratio=0.2, cycles=20, steps_per_cycle=40, pressur
         As :func:`cyclic`; the summary adds ``liquefaction_criterion`` and ``liquefaction_cycle``
         (the fractional cycle ``N_L``, or None), ``flow_tau_reached`` (where it flowed: the τ of
         its trials closest to the target, the cell's strength there), ``max_stress_error`` (max
-        ``|τ - τ*|/p0`` over the rows, snaps included), ``snaps`` (``step``, ``tau_target``,
-        ``tau``, ``error`` over p0 of each) and ``max_snap_error``, ``trials`` and
+        ``|τ - τ*|/p0`` over the rows, snaps included), ``snaps`` (``step``, ``tau_target`` (the
+        step's, or one of its sub-steps'), ``tau``, ``error`` over p0 of each) and ``max_snap_error``, ``trials`` and
         ``trials_per_step`` (strain-controlled trials of the steps).
     """
     return _CyclicStress(cell, stress_ratio, cycles, steps_per_cycle, pressure, options, out, progress, resume,

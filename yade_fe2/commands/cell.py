@@ -257,15 +257,16 @@ def _run_cyclic_stress(args):
     res = elementtests.cyclic_stress(cell, args.stress_ratio, args.cycles, args.steps_per_cycle, args.pressure,
                                      options, args.out, _progress(args, "gem cyclic (stress)"), args.resume,
                                      strain_limit=args.strain_limit, stop_at_liquefaction=not args.no_stop,
-                                     shear=args.shear)
+                                     shear=args.shear, snap_tol=args.snap_tol)
     s = res["summary"]
     if not args.json:
-        crit = s["liquefaction_criterion"]
+        crit, snaps = s["liquefaction_criterion"], s["snaps"]
         print(f"GEM stress-controlled cyclic undrained ({args.shear} shear) of {s['n_grains']} grains, "
               f"τa/p0 = {args.stress_ratio:g}, {args.steps_per_cycle} steps per cycle ({s['trials_per_step']:.2f} "
               "trials a step): " + _solver_work(s))
         print(f"  {cyclic_line(s)}; " + (f"liquefaction ({crit}) at N_L = {s['liquefaction_cycle']:.3f} cycles"
                                          if crit else f"no liquefaction in {s['steps_done'] / args.steps_per_cycle:g} cycles")
+              + (f"; {len(snaps)} snaps (τ off its target by up to {s['max_snap_error']:.2g} p0)" if snaps else "")
               + f"  -> {res['files']['csv']}, {res['files']['cycles_csv']}")
     return _report(args, res, "cyclic_stress")
 

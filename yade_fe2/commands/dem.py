@@ -96,6 +96,9 @@ def cyclic_options(p, per, per_help, stress=False):
                        "τa/p0 = CSR (τ = (σxx - σyy)/2 or σxy), the driven strain solved for it every step")
         p.add_argument("--strain-limit", type=float, default=0.05,
                        help="with --stress-ratio: double amplitude of the driven strain at liquefaction (default 0.05)")
+        p.add_argument("--snap-tol", type=float, default=5e-3,
+                       help="with --stress-ratio: where τ jumps across its target between two equilibria, end the "
+                       "step in the one past it if it misses by at most this times p0 (default 5e-3; 0: stop)")
     p.add_argument("--cycles", type=int, default=10, help="number of cycles (default 10)")
     p.add_argument(per, type=int, default=40, help=f"{per_help}, a multiple of 4 (default 40)")
     p.add_argument("--no-stop", action="store_true",
