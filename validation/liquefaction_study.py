@@ -15,9 +15,10 @@ to 5 % brings τ to its target). Cells:
   1–3, at each CSR of :data:`LOOSE_CSR`; seed 1 also at 80 steps per cycle (the step size);
 - *dense* (packed frictionless: those of ``gem_vs_dem.py``), seeds 1–3, at :data:`DENSE_CSR`.
 
-The seed-1 runs are checked against YADE's dynamic DEM (I = 1e-4) on the same packing, driven
-through the axial strains GEM's rows found (:func:`yade_fe2.dem.constant_volume_path`): its τ
-against GEM's targets, its p against GEM's.
+The seed-1 runs are checked against YADE's dynamic DEM on the same packing, driven through the
+axial strains GEM's rows found (:func:`yade_fe2.dem.constant_volume_path`), at the inertial
+numbers :data:`DEM_I` (the dense cells at the first only): its τ against GEM's targets, its p
+against GEM's.
 
 Where τ jumps across its target between two equilibria of the cell, the step ends in the one
 past it if that misses the target by at most 5e-3 p0 (a *snap*, counted in the table); a test
@@ -44,7 +45,8 @@ LOOSE_CSR = (0.06, 0.07, 0.08, 0.09, 0.10, 0.12)
 DENSE_CSR = (0.2, 0.3, 0.4)
 CYCLES = 30
 P0 = 2e5
-DEM_I = 1e-4
+#: YADE DEM's inertial numbers along GEM's strain paths (seed 1; the loose cell's at both)
+DEM_I = (1e-4, 2.5e-5)
 
 
 def run(cell, tag, csr, cycles, per, work):
@@ -55,28 +57,30 @@ def run(cell, tag, csr, cycles, per, work):
                           out=os.path.join(work, f"gem_{tag}_csr{csr:g}_c{cycles}_{per}"))
 
 
-def replay(cell, tag, csr, res, per, work):
-    """YADE DEM (I = 1e-4) along the axial strains the GEM run found (its rows), cached beside it;
-    None where GEM made no step."""
+def replay(cell, tag, csr, res, per, work, inertial_number):
+    """YADE DEM along the axial strains the GEM run found (its rows), cached beside it; None where
+    GEM made no step."""
     from yade_fe2 import dem
 
     path = res["curve"]["eyy"]
     if len(path) < 2:
         return None
-    C.log(f"DEM {tag}: GEM's path at CSR {csr:g}, {len(path) - 1} rows ...")
-    return C.cached_run(os.path.join(work, f"dem_{tag}_csr{csr:g}_c{len(path) - 1}_{per}.pkl"),
-                        lambda: dem.constant_volume_path(cell, path, P0, inertial_number=DEM_I))
+    C.log(f"DEM {tag}: GEM's path at CSR {csr:g}, {len(path) - 1} rows, I = {inertial_number:g} ...")
+    return C.cached_run(os.path.join(work, f"dem_{tag}_csr{csr:g}_c{len(path) - 1}_{per}_I{inertial_number:g}.pkl"),
+                        lambda: dem.constant_volume_path(cell, path, P0, inertial_number=inertial_number))
 
 
-def dem_figures(g, d, csr):
-    """DEM along GEM's path against GEM: the largest |Δτ| over τa and |Δp| over p0, and DEM's r_u."""
+def dem_figures(g, d, csr, per):
+    """DEM along GEM's path against GEM: the largest |Δτ| over τa (in the first cycle, and in all)
+    and |Δp| over p0, and DEM's largest r_u."""
     from yade_fe2 import curves
 
     tg, td = (curves.cyclic_shear(c)[0] for c in (g["curve"], d["curve"]))
-    return {"dem_dtau": float(np.max(np.abs(td - tg)) / (csr * P0)),
-            "dem_dp": float(np.max(np.abs(d["curve"]["p"] - g["curve"]["p"])) / P0),
-            "dem_ru_max": float(1.0 - np.min(d["curve"]["p"]) / d["curve"]["p"][0]),
-            "dem_wall_time": d["summary"]["wall_time"]}
+    return {"dtau_first": float(np.max(np.abs(td - tg)[:per + 1]) / (csr * P0)),
+            "dtau": float(np.max(np.abs(td - tg)) / (csr * P0)),
+            "dp": float(np.max(np.abs(d["curve"]["p"] - g["curve"]["p"])) / P0),
+            "ru_max": float(1.0 - np.min(d["curve"]["p"]) / d["curve"]["p"][0]),
+            "wall_time": d["summary"]["wall_time"]}
 
 
 def figures(res, per):
@@ -101,18 +105,23 @@ def plot_resistance(table, path, title):
 
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     marks = {"loose": "o", "dense": "s"}
+    reach = 1.0
     for i, key in enumerate(sorted({(r["kind"], r["seed"], r["steps_per_cycle"]) for r in table})):
         kind, seed, per = key
         rows = sorted((r for r in table if (r["kind"], r["seed"], r["steps_per_cycle"]) == key), key=lambda r: r["csr"])
         done = [(r["n_l"], r["csr"]) for r in rows if r["n_l"] is not None]
-        none = [(r["cycles_reached"], r["csr"]) for r in rows if r["n_l"] is None]
+        # none up to the cycles reached: open marks, a little apart per series, with an arrow
+        none = [(r["cycles_reached"] * 1.08 ** i, r["csr"]) for r in rows if r["n_l"] is None]
         label = f"{kind} seed {seed}" + ("" if per == 40 else f", {per} steps/cycle")
-        line, = ax.plot(*zip(*done), marks[kind] + "-", label=label) if done else ax.plot([], [], marks[kind], label=label)
+        line, = ax.plot(*zip(*done), marks[kind] + "-", label=label, ms=8 - i) if done else \
+            ax.plot([], [], marks[kind], label=label)
+        reach = max([reach] + [x for x, _ in none])
         if none:
-            ax.plot(*zip(*none), marks[kind], mfc="none", color=line.get_color())
+            ax.plot(*zip(*none), marks[kind], mfc="none", ms=8 - i, color=line.get_color())
             for x, y in none:
-                ax.annotate("", (x * 1.6, y), (x, y), arrowprops=dict(arrowstyle="->", color=line.get_color()))
+                ax.annotate("", (x * 1.5, y), (x, y), arrowprops=dict(arrowstyle="->", color=line.get_color()))
     ax.set_xscale("log")
+    ax.set_xlim(right=2.0 * reach)
     ax.set_xlabel("cycles to liquefaction N_L (open, arrow: none up to there)")
     ax.set_ylabel("cyclic stress ratio τa / p0")
     ax.grid(alpha=0.3, which="both")
@@ -152,8 +161,11 @@ def main(argv=None):
                 for csr in csrs:
                     res = run(cell, tag, csr, cycles, steps, work)
                     row = dict(figures(res, steps), kind=kind, seed=seed, csr=csr, steps_per_cycle=steps)
-                    d = replay(cell, tag, csr, res, steps, work) if seed == 1 and steps == per else None
-                    row.update(dem_figures(res, d, csr) if d is not None else {})
+                    if seed == 1 and steps == per:
+                        for rate in DEM_I[:None if kind == "loose" and not q else 1]:
+                            d = replay(cell, tag, csr, res, steps, work, rate)
+                            if d is not None:
+                                row.setdefault("dem", {})[f"{rate:g}"] = dem_figures(res, d, csr, steps)
                     table.append(row)
                     if res["summary"].get("cycles"):
                         write_cycles(res["summary"]["cycles"], os.path.join(results, f"{tag}_csr{csr:g}_{steps}_cycles.csv"))
@@ -173,9 +185,9 @@ def main(argv=None):
              f"{r['snaps']}" + (f" ({r['max_snap_error']:.1e})" if r["snaps"] else ""),
              f"{r['trials_per_step']:.2f}" if r["trials_per_step"] else "-", f"{r['wall_time']:.1f}",
              (r["failure"] or "")[:160]] for r in table]
-    dem_rows = [[r["kind"], f"{r['csr']:g}", nl(r), f"{100 * r['dem_dtau']:.2f}", f"{100 * r['dem_dp']:.2f}",
-                 f"{r['ru_max']:.3f}", f"{r['dem_ru_max']:.3f}", f"{r['dem_wall_time']:.1f}"]
-                for r in table if "dem_dtau" in r]
+    dem_rows = [[r["kind"], f"{r['csr']:g}", rate, nl(r), f"{100 * d['dtau_first']:.2f}", f"{100 * d['dtau']:.2f}",
+                 f"{100 * d['dp']:.2f}", f"{r['ru_max']:.3f}", f"{d['ru_max']:.3f}", f"{d['wall_time']:.1f}"]
+                for r in table for rate, d in r.get("dem", {}).items()]
     stopped = [r for r in table if r["failure"]]
     errors = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None]
     clean = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None and not r["snaps"]]
@@ -193,11 +205,12 @@ def main(argv=None):
           f"{max(errors):.2e} p0. {sum(r['snaps'] for r in snaps)} snaps in {len(snaps)} of {len(table)} tests (τ jumps "
           "across its target between two equilibria: the step ends in the one past it, within 5e-3 p0); "
           f"{len(stopped)} tests stopped on an instability the stress control could not cross.",
-          "", f"## YADE DEM along GEM's strain path (seed 1, I = {DEM_I:g})\n",
+          "", "## YADE DEM along GEM's strain path (seed 1)\n",
           "DEM on the same packing driven through the axial strains of GEM's rows at constant volume "
-          "(`dem.constant_volume_path`): how far its τ is from GEM's targets, and its p from GEM's.\n",
-          C.md_table(["cells", "CSR", "GEM N_L", "max |τ_DEM - τ*| / τa [%]", "max |p_DEM - p_GEM| / p0 [%]",
-                      "GEM r_u max", "DEM r_u max", "DEM wall [s]"], dem_rows),
+          "(`dem.constant_volume_path`), at the inertial number I: how far its τ is from GEM's targets (in the "
+          "first cycle, and over the whole path), and its p from GEM's.\n",
+          C.md_table(["cells", "CSR", "I", "GEM N_L", "max |τ_DEM - τ*| / τa, cycle 1 [%]", "all cycles [%]",
+                      "max |p_DEM - p_GEM| / p0 [%]", "GEM r_u max", "DEM r_u max", "DEM wall [s]"], dem_rows),
           "", f"Wall time of the study: {time.perf_counter() - t0:.0f} s (cached runs not recomputed)."]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(md) + "\n")
