@@ -199,7 +199,7 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   3d8d1a37ef: `gem_vs_dem.py` (the GEM curves the same to the last bit as on d5cadb574f; the
   DEM curves moved by up to 0.57 % in σ1/σ3 before GEM's first peak and 41 % at a point past
   it, their round-off changed since the DEM servo's sums are taken in order), `localization_study.py` (every figure the same) and the
-  new `undrained_study.py` and `cyclic_study.py`, `peer_study.py`, the trial profiles and
+  new `undrained_study.py`, `cyclic_study.py` and `liquefaction_study.py`, `peer_study.py`, the trial profiles and
   `grow_after_study.py` (grow_after = 2 changes the time after the paths part by −12 %, +15 %
   and +91 % for seeds 1–3: it stays off); the 12 × 8 footing resumed from its stop. By
   reference from earlier builds: the `--accept-tol` variants (identical to the default run
@@ -288,6 +288,17 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   GEM's count moves with its step size (±0.4 %: 5.0, 2.6, 4.2, 3.4 cycles at 40, 80, 160, 320
   steps per cycle) as DEM's with its rate: on loose 200-grain cells it is not a converged figure
   in either solver.
+- **Liquefaction resistance** (liquefaction_study.py, beyond the paper; stress-controlled cyclic
+  undrained tests, τ on a wave of CSR × p0 with every row on its target to 1e-6 p0, 200-grain
+  cells at 0.2 MPa, 40 steps per cycle, up to 30 cycles). Dense cells (seeds 1–3) do not
+  liquefy at CSR 0.2–0.4 (r_u ≤ 0.007). Loose seed 2 flows in 24.7, 14.6, 5.5, 2.23 and 1.57
+  cycles at CSR 0.07–0.12 (none at 0.06), at r_u = 0.45–0.55: flow liquefaction. Seed 3 flows in
+  its first quarter cycle from CSR 0.06 up; seed 1 lasts 30 cycles up to 0.10 at 40 steps per
+  cycle but flows in 2.7 at 80. 5 of 33 runs end one step each in a snap (τ jumps across its
+  target between two equilibria; at most 4.9e-3 p0 past it). YADE DEM along GEM's strain path
+  meets GEM's targets to 0.5–1.5 % of τa in the first cycle on the dense seed-1 cell (6.8 % over
+  30 cycles at CSR 0.4), but not on the loose one (10–38 %, DEM liquefying over 30 cycles where
+  GEM does not): as in the strain-controlled tests, not a converged figure for loose cells.
 - **Shear bands from the cells** (localization_study.py): the condensed tangent of a 200-grain
   cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
   at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
