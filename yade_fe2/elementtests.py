@@ -287,9 +287,10 @@ class _Test:
 
     def advance(self, gem, k, st):
         """Solve and commit step k (:meth:`control`'s increment); returns its StepResult, or
-        None where the test ends before the step (``st["done"]`` set, nothing committed)."""
+        None where the test ends before the step (``st["done"]`` set, nothing committed), and
+        the GemCell the test goes on with (``gem``, or one that replaces it)."""
         de, mask, target = self.control(k, st)
-        return gem.step(de, mask, target)
+        return gem.step(de, mask, target), gem
 
     # ---------------------------------------------------------------------------------------
     def _start(self):
@@ -358,7 +359,7 @@ class _Test:
                 t0 = time.perf_counter()
                 settled = False
                 try:
-                    result = self.advance(gem, k, st)
+                    result, gem = self.advance(gem, k, st)
                 except ConvergenceError as exc:
                     settled = True  # the step was not committed
                     st["wall"] += time.perf_counter() - t0
@@ -830,19 +831,18 @@ class _CyclicStress(_Cyclic):
         """Step k: τ from ``path[k-1]`` to its target ``path[k]`` (:meth:`_solve`). Where a solve
         fails (τ jumps across the target: an instability within the step; or it does not get
         there), the step's change of τ is halved, up to ``max_cuts`` times, the sub-steps
-        committed in turn. The step is worked on a copy of the cell, adopted once it is done:
-        where it flows (None) the cell stays at step k - 1."""
+        committed in turn. The step is worked on a copy of the cell, which the test goes on with
+        once the step is done: where it flows (None) the test ends with the cell of step k - 1."""
         work = gem.copy()
         counts = dict.fromkeys(("iterations", "reused_iterations", "damped_iterations", "relaxation_steps",
                                 "dissipative_steps", "refreshes"), 0)
         counts["substeps"], st["trials"] = 1, 0
         res = self._reach(work, float(self.path[k - 1]), float(self.path[k]), k, st, counts, 0)
         if res is None:
-            return None
-        gem.__dict__.update(work.__dict__)
+            return None, gem
         for n, v in counts.items():
             setattr(res, n, v)
-        return res
+        return res, work
 
     def _reach(self, gem, start, target, k, st, counts, depth):
         try:
