@@ -110,20 +110,22 @@ def test_a_loose_cell_flows_and_a_strain_limit_ends_a_test(loose50):
     assert 0.0 < on["cycles"][-1]["ru_end"] < 0.2
 
 
-def test_a_jump_across_the_target_snaps_or_stops():
-    """On a loose 50-grain cell (seed 2) at τa/p0 = 0.12, τ jumps across its target between two
-    equilibria in cycle 4: the step ends in the equilibrium past it (a snap, listed, within
-    snap_tol), every other row on target; with snap_tol = 0 the test stops there, saying so."""
+def test_a_jump_across_the_target_snaps_is_cut_or_stops():
+    """Where τ jumps across its target between two equilibria: on a loose 50-grain cell (seed 4)
+    at τa/p0 = 0.12 the step ends in the equilibrium past it (a snap, listed, within snap_tol),
+    every other row on target, until the cell flows; with snap_tol = 0 there is no snap, and
+    halving the step's change of τ there ends in a flow, every row on target. On seed 2 the jump (5.5 to 18.4 kPa across 16.6) is too large to
+    snap, and halving does not help: the test stops there, saying so, its rows kept."""
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.packing import pack_cell
 
-    cell = pack_cell(50, seed=2, packing_friction_deg=30.0)
+    cell = pack_cell(50, seed=4, packing_friction_deg=30.0)
     res = elementtests.cyclic_stress(cell, 0.12, cycles=5, steps_per_cycle=40)
     s, c = res["summary"], res["curve"]
     assert s["snaps"] and 0 < s["max_snap_error"] <= 5e-3 and np.all(c["residual"] <= TOL)
+    assert s["liquefaction_criterion"] == "flow" and s["liquefaction_cycle"] > s["snaps"][-1]["step"] / 40
     tau = curves.cyclic_shear(c)[0]
     wave = curves.cyclic_path(0.12 * s["pressure"], 5, 40, "simple")[:len(tau)]
-    snapped = [x["step"] for x in s["snaps"]]
     off = np.abs(tau - wave) / s["pressure"]
     for k in np.flatnonzero(off[1:] > 1e-6) + 1:  # a row off target ended in a snap at its own target
         (x,) = [x for x in s["snaps"] if x["step"] == k and x["tau_target"] == wave[k]]
@@ -131,9 +133,13 @@ def test_a_jump_across_the_target_snaps_or_stops():
     for x in s["snaps"]:  # (a snap may end a sub-step, the row then on target)
         # past the target, in the sense the step drives τ
         assert (x["tau"] - x["tau_target"]) * (wave[x["step"]] - wave[x["step"] - 1]) > 0
-    with pytest.raises(ConvergenceError, match="jumps across its target") as err:
-        elementtests.cyclic_stress(cell, 0.12, cycles=5, steps_per_cycle=40, snap_tol=0.0)
-    assert err.value.step == snapped[0] and len(err.value.result["curve"]["p"]) == snapped[0]
+    cut = elementtests.cyclic_stress(cell, 0.12, cycles=5, steps_per_cycle=40, snap_tol=0.0)["summary"]
+    assert not cut["snaps"] and cut["max_stress_error"] <= 1e-6 and cut["liquefaction_criterion"] == "flow"
+    assert cut["steps_done"] == s["snaps"][0]["step"] - 1
+    with pytest.raises(ConvergenceError, match="jumps across its target.*after 4 halvings") as err:
+        elementtests.cyclic_stress(pack_cell(50, seed=2, packing_friction_deg=30.0), 0.12, cycles=5,
+                                   steps_per_cycle=40)
+    assert len(err.value.result["curve"]["p"]) == err.value.step
 
 
 def test_resume_is_bitwise(cell50, tmp_path):

@@ -31,6 +31,7 @@ counts as "no liquefaction up to" the cycle it reached.
 validation/work/ (keyed by the solver build); ``--fresh`` recomputes them.
 """
 import argparse
+import hashlib
 import os
 import sys
 import time
@@ -66,7 +67,8 @@ def replay(cell, tag, csr, res, per, work, inertial_number):
     if len(path) < 2:
         return None
     C.log(f"DEM {tag}: GEM's path at CSR {csr:g}, {len(path) - 1} rows, I = {inertial_number:g} ...")
-    return C.cached_run(os.path.join(work, f"dem_{tag}_csr{csr:g}_c{len(path) - 1}_{per}_I{inertial_number:g}.pkl"),
+    key = hashlib.sha256(np.ascontiguousarray(path, float).tobytes()).hexdigest()[:10]  # the path itself
+    return C.cached_run(os.path.join(work, f"dem_{tag}_csr{csr:g}_{per}_I{inertial_number:g}_{key}.pkl"),
                         lambda: dem.constant_volume_path(cell, path, P0, inertial_number=inertial_number))
 
 

@@ -780,6 +780,15 @@ class _Cyclic(_ConstantVolume, _Test):
         return out
 
 
+class _Flow(Exception):
+    """No driven strain increment up to the strain limit brings τ to its target; ``tau``: the
+    trials' τ closest to it."""
+
+    def __init__(self, tau):
+        super().__init__(tau)
+        self.tau = tau
+
+
 class _CyclicStress(_Cyclic):
     """Stress-controlled: the shear stress τ on a triangular wave of ``stress_ratio × p0``
     (positive first), the driven strain of every step solved for it (:meth:`advance`)."""
@@ -830,8 +839,10 @@ class _CyclicStress(_Cyclic):
     def advance(self, gem, k, st):
         """Step k: τ from ``path[k-1]`` to its target ``path[k]`` (:meth:`_solve`). Where a solve
         fails (τ jumps across the target: an instability within the step; or it does not get
-        there), the step's change of τ is halved, up to ``max_cuts`` times, the sub-steps
-        committed in turn. The step is worked on a copy of the cell, which the test goes on with
+        there) or flows, the step's change of τ is halved, up to ``max_cuts`` times, the
+        sub-steps committed in turn: a flow is one also from a sub-step of 1/16 of the step (a
+        single increment from the committed state, past the peak of τ, may land short of where
+        smaller ones go). The step is worked on a copy of the cell, which the test goes on with
         once the step is done: where it flows (None) the test ends with the cell of step k - 1."""
         work = gem.copy()
         counts = dict.fromkeys(("iterations", "reused_iterations", "damped_iterations", "relaxation_steps",
@@ -847,6 +858,12 @@ class _CyclicStress(_Cyclic):
     def _reach(self, gem, start, target, k, st, counts, depth):
         try:
             return self._solve(gem, target, k, st, counts)
+        except _Flow as flow:
+            if depth >= self.max_cuts:  # a flow, also from a sub-step 1/16 of the step
+                st["done"] = True
+                st["liquefaction"] = {"criterion": "flow", "step": k - 1, "cycle": (k - 1) / self.per,
+                                      "tau_target": target, "tau_reached": flow.tau}
+                return None
         except ConvergenceError as exc:
             if depth >= self.max_cuts:
                 raise ConvergenceError(f"{exc} (after {depth} halvings of the step's change of τ)",
@@ -863,8 +880,7 @@ class _CyclicStress(_Cyclic):
         (``dτ/ds``), safeguarded by bisection once the target is bracketed. Every trial starts
         from the committed state, so the step is the strain-controlled step of the s found.
         Where no ``|s| <= strain_limit`` reaches the target (the trials' τ levels off short of
-        it: flow), ``st["done"]`` and ``st["liquefaction"]`` (criterion ``"flow"``) are set and
-        None is returned."""
+        it: flow) it raises :class:`_Flow`."""
         tol = self.stress_tol * self.p
         r0 = self._tau(gem.stress) - target
         elastic = self._slope(st["initial"]["initial_tangent"], 0.0)
@@ -907,10 +923,7 @@ class _CyclicStress(_Cyclic):
             if hi is None:  # not bracketed: Newton while it heads on and halves |τ - τ*|, at most 4 times
                 # further, else doubling (a plateau of τ that the tangent does not see)
                 if abs(s) >= self.strain_limit:
-                    st["done"] = True
-                    st["liquefaction"] = {"criterion": "flow", "step": k - 1, "cycle": (k - 1) / self.per,
-                                          "tau_target": target, "tau_reached": target - math.copysign(1.0, r0) * best}
-                    return None
+                    raise _Flow(target - math.copysign(1.0, r0) * best)
                 if not (math.isfinite(newton) and (newton - s) * direction > 0):
                     newton = 2.0 * s
                 elif abs(r) > 0.5 * last:
