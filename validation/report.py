@@ -291,10 +291,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
 - **Liquefaction resistance** (liquefaction_study.py, beyond the paper; stress-controlled cyclic
   undrained tests, τ on a wave of CSR × p0 with every row on its target to 1e-6 p0, 200-grain
   cells at 0.2 MPa, 40 steps per cycle, up to 30 cycles). Dense cells (seeds 1–3) do not
-  liquefy at CSR 0.2–0.4 (r_u ≤ 0.007). Loose seed 2 flows in 24.7, 14.6, 5.5, 2.23 and 1.57
-  cycles at CSR 0.07–0.12 (none at 0.06), at r_u = 0.45–0.55: flow liquefaction. Seed 3 flows in
-  its first quarter cycle from CSR 0.06 up; seed 1 lasts 30 cycles up to 0.10 at 40 steps per
-  cycle but flows in 2.7 at 80. 5 of 33 runs end one step each in a snap (τ jumps across its
+  liquefy at CSR 0.2–0.4 (r_u ≤ 0.007). Loose seed 2 flows in 25.1, 14.6, 5.53 and 1.57 cycles
+  at CSR 0.07, 0.08, 0.09 and 0.12 (none at 0.06; at 0.10 the test stops after 2.23 cycles on a
+  jump of τ across its target too large to snap), at r_u = 0.53–0.69: flow liquefaction. Seed 3
+  flows within 0.075–0.15 cycles from CSR 0.06 up; seed 1 lasts 30 cycles up to 0.10 at 40 steps
+  per cycle but flows in 2.7 at 80. 5 of 33 runs have snaps, 6 in all (τ jumps across its
   target between two equilibria; at most 4.9e-3 p0 past it). YADE DEM along GEM's strain path
   meets GEM's targets to 0.5–1.5 % of τa in the first cycle on the dense seed-1 cell (6.8 % over
   30 cycles at CSR 0.4), but not on the loose one (10–38 %, DEM liquefying over 30 cycles where
