@@ -1,7 +1,8 @@
 """Stress-controlled cyclic undrained tests of one cell by GEM (``elementtests.cyclic_stress``):
 the shear stress on its wave at every row with the volume held, the strain path it found
-replayed strain-controlled to the same stresses, and by YADE DEM to the same targets, the
-elastic range against the exact tangent,
+replayed strain-controlled to the same stresses, and by YADE DEM to the same targets, YADE
+DEM's own stress-controlled test on the same packings, the elastic range against the exact
+tangent,
 a loose cell flowing and the strain criterion, resume, the command line and bad input."""
 import json
 import subprocess
@@ -77,6 +78,27 @@ def test_yade_dem_along_the_strain_path_found_meets_the_stress_targets(cell50, a
         dem.constant_volume_path(cell50, [0.0, 1e-3, 1e-3])
     with pytest.raises(InputError, match="shear must be one of"):
         dem.constant_volume_path(cell50, [0.0, 1e-3], shear="torsion")
+
+
+def test_gem_against_yade_dem_both_stress_controlled(cell50, loose50, axial):
+    """YADE DEM's own stress-controlled test (``dem.cyclic_stress``: the strain rate reversed
+    where τ reaches its targets) on the same packings: the dense cell's loops (γa, G, r_u) within
+    2 % of GEM's, and the loose cell at τa/p0 = 0.15 flows in the same cycle in both."""
+    d = dem.cyclic_stress(cell50, 0.2, cycles=2, points_per_cycle=16, inertial_number=1e-4)["summary"]
+    g = axial["summary"]
+    assert d["cycles_done"] == 2 and d["liquefaction_criterion"] is None and d["max_stress_error"] < 5e-3
+    for cg, cd in zip(g["cycles"], d["cycles"]):
+        assert cd["gamma_amplitude"] == pytest.approx(cg["gamma_amplitude"], rel=0.02)
+        assert cd["shear_modulus"] == pytest.approx(cg["shear_modulus"], rel=0.02)
+        assert abs(cd["ru_end"] - cg["ru_end"]) < 0.002
+    gl = elementtests.cyclic_stress(loose50, 0.15, cycles=3, steps_per_cycle=16)["summary"]
+    dl = dem.cyclic_stress(loose50, 0.15, cycles=3, points_per_cycle=16, inertial_number=1e-4)["summary"]
+    assert gl["liquefaction_criterion"] == dl["liquefaction_criterion"] == "flow"
+    assert int(gl["liquefaction_cycle"]) == int(dl["liquefaction_cycle"]) == 1
+    with pytest.raises(InputError, match="stress_ratio"):
+        dem.cyclic_stress(cell50, 1.5)
+    with pytest.raises(InputError, match="strain_limit"):
+        dem.cyclic_stress(cell50, 0.2, strain_limit=0.0)
 
 
 def test_elastic_range_matches_the_exact_tangent(cell50):
@@ -187,7 +209,19 @@ def test_cli_stress_controlled_cyclic(cell50, tmp_path):
     d = json.loads(p.stdout.strip().splitlines()[-1])
     assert d["cycles_done"] == 1 and d["replay"]["max_tau_difference_relative"] < 0.03
     assert d["pressure"] == pytest.approx(s["initial_p"], rel=1e-12)
+    p = subprocess.run([sys.executable, "-m", "yade_fe2", "dem", "cyclic", "--cell", path, "--stress-ratio", "0.2",
+                        "--cycles", "1", "--points-per-cycle", "8", "--shear", "simple", "--out", str(tmp_path / "e"),
+                        "--json"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    e = json.loads(p.stdout.strip().splitlines()[-1])
+    assert e["stress_ratio"] == 0.2 and e["cycles_done"] == 1 and e["liquefaction_criterion"] is None
+    assert e["cycles"][0]["gamma_amplitude"] == pytest.approx(s["cycles"][0]["gamma_amplitude"], rel=0.03)
+    assert (tmp_path / "e" / "dem_cyclic_stress_cycles.csv").stat().st_size > 0
     p = subprocess.run([sys.executable, "-m", "yade_fe2", "cell", "cyclic", "--cell", path, "--stress-ratio", "0.2",
+                        "--amplitude", "1e-3", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and "not both" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "yade_fe2", "dem", "cyclic", "--cell", path, "--stress-ratio", "0.2",
                         "--amplitude", "1e-3", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 2 and "not both" in p.stderr

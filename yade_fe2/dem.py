@@ -272,6 +272,52 @@ def cyclic(cell, amplitude=1e-3, cycles=10, points_per_cycle=40, pressure=None, 
     return res
 
 
+def cyclic_stress(cell, stress_ratio=0.2, cycles=20, points_per_cycle=40, pressure=None, strain_rate=None, *,
+                  inertial_number=1e-4, damping=0.2, out=None, density=2650.0, dt=None, consolidation_tol=2e-3,
+                  max_unbalanced=1e-2, strain_limit=0.05, stop_at_liquefaction=True, liquefied_ratio=0.05,
+                  shear="axial", progress=None):
+    """Stress-controlled cyclic undrained (constant-volume) test of ``cell`` with YADE's dynamic
+    DEM, the counterpart of :func:`yade_fe2.elementtests.cyclic_stress`: after an isotropic
+    consolidation to ``pressure``, the driven strain (``ε_yy`` with the area held, or ``γ_xy``)
+    goes at a constant rate in the sense that moves τ (:func:`yade_fe2.curves.cyclic_shear`)
+    towards its next target on the triangular wave of ``stress_ratio × p0`` (positive first),
+    reversing where τ reaches ±τa; a row is written where τ reaches each of the
+    ``points_per_cycle`` targets of a cycle. Liquefaction, the first of: ``p <= liquefied_ratio
+    × p0`` (the test stops there unless ``stop_at_liquefaction`` is False), a double amplitude
+    of the driven strain over the last cycle's rows of ``strain_limit`` (it stops), or flow: the
+    driven strain moves by ``strain_limit`` without τ reaching its next target (it stops).
+
+    Other parameters as :func:`cyclic`. Returns ``curve``, ``summary`` (as :func:`cyclic`'s,
+    with ``stress_ratio``, ``strain_limit``, ``liquefaction_criterion`` and
+    ``liquefaction_cycle`` as in GEM's, and ``max_stress_error``: max ``|τ - τ*|/p0`` over the
+    rows, the overshoot of the rows' checks) and ``path``."""
+    curves.check_cyclic(stress_ratio, cycles, points_per_cycle, liquefied_ratio, shear, "points_per_cycle",
+                        stress_ratio=True)
+    if isinstance(strain_limit, bool) or not isinstance(strain_limit, (int, float)) or not 0 < strain_limit <= 0.5:
+        raise InputError(f"strain_limit must be in (0, 0.5], got {strain_limit!r}")
+    pressure = _mean_pressure(cell, pressure)
+    wave = curves.cyclic_path(stress_ratio * pressure, cycles, points_per_cycle, "simple")
+    res = _element_test(cell, wave, pressure, strain_rate, True, inertial_number=inertial_number, damping=damping,
+                        out=out, density=density, dt=dt, servo_interval=10, servo_tau=None,
+                        consolidation_tol=consolidation_tol, max_unbalanced=max_unbalanced, progress=progress,
+                        stop_ratio=liquefied_ratio if stop_at_liquefaction else None, shear=shear == "simple",
+                        stress_targets=True, strain_limit=float(strain_limit), cycle_rows=points_per_cycle + 1)
+    c, s = res["curve"], res["summary"]
+    s.update(curves.cyclic_summary(c, points_per_cycle, liquefied_ratio, shear))
+    tau = curves.cyclic_shear(c, shear)[0]
+    p0 = float(c["p"][0])
+    liquefied = c["p"] <= liquefied_ratio * p0
+    crit, row = s["end"], len(c["p"]) - 1
+    if liquefied.any() and (crit is None or int(np.argmax(liquefied)) <= row):
+        crit, row = "pore pressure", int(np.argmax(liquefied))
+    s.update(pressure=float(pressure), stress_ratio=float(stress_ratio), strain_limit=float(strain_limit),
+             cycles_asked=int(cycles), steps_per_cycle=int(points_per_cycle), shear=shear,
+             liquefaction_criterion=crit, liquefaction_cycle=None if crit is None else row / points_per_cycle,
+             max_stress_error=float(np.max(np.abs(tau[1:] - wave[1:len(tau)])) / p0) if len(tau) > 1 else 0.0,
+             stopped_at_liquefaction=crit is not None and len(c["p"]) < len(wave))
+    return res
+
+
 def constant_volume_path(cell, path, pressure=None, strain_rate=None, *, inertial_number=1e-4, damping=0.2, out=None,
                          density=2650.0, dt=None, consolidation_tol=2e-3, max_unbalanced=1e-2, shear="axial",
                          progress=None):
@@ -303,7 +349,7 @@ def constant_volume_path(cell, path, pressure=None, strain_rate=None, *, inertia
 
 def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_number, damping, out, density, dt,
                   servo_interval, servo_tau, consolidation_tol, max_unbalanced, progress, stop_ratio=None,
-                  shear=False):
+                  shear=False, stress_targets=False, strain_limit=None, cycle_rows=None):
     """The DEM loop of :func:`biaxial` (σ_xx and σ_xy held by the servo at ``-s3`` and 0), of
     :func:`undrained` and :func:`cyclic` (``constant_volume``: ``L_xx = -L_yy``, ``L_xy = 0``, no
     servo), after an isotropic consolidation to ``s3``: ``ε_yy`` is driven at the constant
@@ -311,7 +357,13 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
     turn), a row written at each. With ``shear`` (constant volume only) ``γ_xy`` is driven in
     its place by the symmetric ``L_xy = L_yx``, the diagonal zero (simple shear without spin; the
     area changes at second order in the step's increment). With ``stop_ratio`` the test ends at
-    the first row with ``p <= stop_ratio × p0``, p0 the first row's. The caller adds its test's figures to the summary."""
+    the first row with ``p <= stop_ratio × p0``, p0 the first row's. With ``stress_targets``
+    (constant volume only) the ``targets`` are values of the shear stress τ of
+    :func:`yade_fe2.curves.cyclic_shear` instead: the driven strain goes at the rate in the sense
+    that moves τ towards the next target, and a row is written where τ gets there (checked
+    every ``servo_interval`` steps); the test ends where the driven strain has moved by
+    ``strain_limit`` since the last row (flow) or spans it over the last ``cycle_rows`` rows
+    (``summary["end"]``). The caller adds its test's figures to the summary."""
     from . import packing, yadeio
 
     _validate(cell, s3, strain_rate, inertial_number, damping, servo_interval, density)
@@ -338,8 +390,11 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
     F0 = np.array([[O.cell.trsf[0, 0], O.cell.trsf[0, 1]], [O.cell.trsf[1, 0], O.cell.trsf[1, 1]]])
     F0inv = np.linalg.inv(F0)
     targets = np.asarray(targets, float)
-    # the direction of ε_yy towards each row (row 0, at the start, is reached at once)
+    # the direction of ε_yy (or of τ) towards each row (row 0, at the start, is reached at once)
     heading = np.sign(np.diff(targets, prepend=targets[0] + 1.0))
+    # with stress targets: the sense of the driven strain that raises τ (compression in axial shear)
+    raises = 1.0 if shear else -1.0
+    end, last_driven = None, 0.0
     writer = curves.CurveWriter(out) if out else None
     rows = []
     target = np.array([-s3, 0.0])  # σxx, σxy
@@ -359,7 +414,15 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
             F = deformation()
             eyy = F[1, 1] - 1.0
             driven = eyy if not shear else F[0, 1] + F[1, 0]
-            if heading[k] * (targets[k] - driven) <= 1e-12:
+            if stress_targets:
+                sn = yadeio.stress_from_scene(thick)
+                measured = sn[2] if shear else 0.5 * (sn[0] - sn[1])
+                if k and abs(driven - last_driven) >= strain_limit:
+                    end = "flow"
+                    break
+            else:
+                measured = driven
+            if heading[k] * (targets[k] - measured) <= (0.0 if stress_targets else 1e-12):
                 t_row = time.perf_counter()
                 snap = yadeio.cell_from_scene(material=cell.material)
                 stress = structure.love_stress(snap)
@@ -375,7 +438,7 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
                     "residual": float(yutils.unbalancedForce()),
                     "wall_time": time.perf_counter() - t0,
                 })
-                last_row_step = steps
+                last_row_step, last_driven = steps, driven
                 rows.append(row)
                 if writer:
                     writer.write(row)
@@ -387,20 +450,29 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
                 k += 1
                 if k == len(targets) or (stop_ratio is not None and row["p"] <= stop_ratio * rows[0]["p"]):
                     break
+                if stress_targets and strain_limit is not None:
+                    span = [r["gxy" if shear else "eyy"] for r in rows[-cycle_rows:]]
+                    if max(span) - min(span) >= strain_limit:
+                        end = "strain"
+                        break
             # steps to the next record (never past it), at most servo_interval
-            dstrain = heading[k] * (targets[k] - driven)
-            ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
-            n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
+            if stress_targets:
+                n = servo_interval
+            else:
+                dstrain = heading[k] * (targets[k] - driven)
+                ramp = max(min(1.0, steps * dt / ramp_time), 0.05)
+                n = int(max(1, min(servo_interval, math.ceil(dstrain / (ramp * strain_rate * dt) - 1e-9))))
             if not constant_volume:  # the servo on σxx, σxy
                 e = (yadeio.stress_from_scene(thick)[[0, 2]] - target) / s3
                 if e_prev is not None:
                     rates -= (2.0 / (a * servo_tau)) * (e - e_prev) + (1.0 / (a * servo_tau**2)) * e * (n * dt)
                 e_prev = e
             ramp = min(1.0, (steps + 0.5 * n) * dt / ramp_time)
+            sense = heading[k] * raises if stress_targets else heading[k]
             if shear:  # a constant rate of γxy = Fxy + Fyx, whose rate is Lxy (Fxx + Fyy)
-                lyy, exx, exy = 0.0, 0.0, heading[k] * ramp * strain_rate / (F[0, 0] + F[1, 1])
+                lyy, exx, exy = 0.0, 0.0, sense * ramp * strain_rate / (F[0, 0] + F[1, 1])
             else:
-                lyy = heading[k] * ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
+                lyy = sense * ramp * strain_rate / F[1, 1]  # constant engineering rate of ε_yy after the ramp
                 exx, exy = (-lyy, 0.0) if constant_volume else (float(rates[0]), float(rates[1]))
             O.cell.velGrad = mne.Matrix3(exx, exy, 0, exy, lyy, 0, 0, 0, 0)
             yadeio.run_steps(n)
@@ -424,4 +496,6 @@ def _element_test(cell, targets, s3, strain_rate, constant_volume, *, inertial_n
                        max_shear_error=float(np.max(np.abs(curve["sxy"])) / s3), servo_tau=float(servo_tau))
     elif not shear:  # σxy is held at 0 by the kinematics alone (in simple shear it is the driven one's)
         summary["max_shear_stress"] = float(np.max(np.abs(curve["sxy"])) / s3)
+    if stress_targets:
+        summary["end"] = end
     return {"curve": curve, "summary": summary, "path": out}

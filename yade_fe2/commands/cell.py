@@ -76,6 +76,9 @@ def add_parser(sub):
                         "amplitude strain of --strain-limit, or flow).")
     _common(y, None, steps=False)
     cyclic_options(y, "--steps-per-cycle", "GEM steps per cycle", stress=True)
+    y.add_argument("--snap-tol", type=float, default=5e-3,
+                   help="with --stress-ratio: where τ jumps across its target between two equilibria, end the step "
+                   "in the one past it if it misses by at most this times p0 (default 5e-3; 0: stop)")
     y.add_argument("--pressure", type=float, default=None, metavar="PA",
                    help="initial isotropic pressure p0 [Pa], compression positive (default: the cell's mean stress)")
     y.set_defaults(run=run_cyclic)

@@ -9,7 +9,8 @@ writes ``dem/dem_biaxial.csv`` (the columns of :data:`yade_fe2.curves.COLUMNS`),
 ``dem_undrained.*`` (the PNG: q against axial strain, and the stress path q against p);
 ``dem cyclic`` writes ``dem_cyclic.*`` and ``dem_cyclic_cycles.csv`` (one row per cycle);
 ``dem cyclic --replay gem/gem_cyclic_stress.csv`` drives DEM through the strains of a GEM
-cyclic curve (a stress-controlled test's) and reports how far its shear stress is from GEM's.
+cyclic curve (a stress-controlled test's) and reports how far its shear stress is from GEM's;
+``dem cyclic --stress-ratio 0.1`` is the stress-controlled test (``dem_cyclic_stress.*``).
 """
 import json
 import os
@@ -50,7 +51,7 @@ def add_parser(sub):
         "pore pressure ratio cycle by cycle.",
     )
     _common(c)
-    cyclic_options(c, "--points-per-cycle", "rows of the curve per cycle")
+    cyclic_options(c, "--points-per-cycle", "rows of the curve per cycle", stress=True)
     _pressure(c)
     c.add_argument("--replay", default=None, metavar="GEM_CSV",
                    help="drive εyy (or γxy) through the rows of a GEM cyclic curve instead (e.g. gem_cyclic_stress.csv "
@@ -96,9 +97,6 @@ def cyclic_options(p, per, per_help, stress=False):
                        "τa/p0 = CSR (τ = (σxx - σyy)/2 or σxy), the driven strain solved for it every step")
         p.add_argument("--strain-limit", type=float, default=0.05,
                        help="with --stress-ratio: double amplitude of the driven strain at liquefaction (default 0.05)")
-        p.add_argument("--snap-tol", type=float, default=5e-3,
-                       help="with --stress-ratio: where τ jumps across its target between two equilibria, end the "
-                       "step in the one past it if it misses by at most this times p0 (default 5e-3; 0: stop)")
     p.add_argument("--cycles", type=int, default=10, help="number of cycles (default 10)")
     p.add_argument(per, type=int, default=40, help=f"{per_help}, a multiple of 4 (default 40)")
     p.add_argument("--no-stop", action="store_true",
@@ -186,25 +184,51 @@ def run_cyclic(args):
 
     if args.replay:
         return _run_replay(args)
+    if args.stress_ratio is not None:
+        return _run_cyclic_stress(args)
+    amplitude = 1e-3 if args.amplitude is None else args.amplitude
     cell, csv, png, path = _prepare(args, "cyclic")
-    res = dem.cyclic(cell, amplitude=args.amplitude, cycles=args.cycles, points_per_cycle=args.points_per_cycle,
+    res = dem.cyclic(cell, amplitude=amplitude, cycles=args.cycles, points_per_cycle=args.points_per_cycle,
                      pressure=args.pressure, strain_rate=args.strain_rate, inertial_number=args.inertial_number,
                      damping=args.damping, stop_at_liquefaction=not args.no_stop, shear=args.shear, out=csv)
     s = res["summary"]
     cycles_csv = _cyclic_files(args, res, png, f"DEM cyclic undrained ({args.shear} shear), {cell.n_grains} grains, "
-                               f"p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * args.amplitude:.3g} %")
+                               f"p0 = {s['pressure'] / 1e6:.3g} MPa, ±{100 * amplitude:.3g} %")
     if not args.json:
-        print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, ±{args.amplitude:g}: "
+        print(f"DEM cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, ±{amplitude:g}: "
               f"{s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
         print("  " + cyclic_line(s) + f"  -> {csv}, {cycles_csv}, {png}")
     return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
 
 
-def _cyclic_files(args, res, png, title):
+def _run_cyclic_stress(args):
+    from .. import dem
+
+    if args.amplitude is not None:
+        raise InputError("give --amplitude (strain control) or --stress-ratio (stress control), not both")
+    cell, csv, png, path = _prepare(args, "cyclic_stress")
+    res = dem.cyclic_stress(cell, args.stress_ratio, args.cycles, args.points_per_cycle, args.pressure,
+                            args.strain_rate, inertial_number=args.inertial_number, damping=args.damping,
+                            strain_limit=args.strain_limit, stop_at_liquefaction=not args.no_stop, shear=args.shear,
+                            out=csv)
+    s = res["summary"]
+    cycles_csv = _cyclic_files(args, res, png, f"DEM stress-controlled cyclic undrained ({args.shear} shear), "
+                               f"{cell.n_grains} grains, p0 = {s['pressure'] / 1e6:.3g} MPa, τa/p0 = {args.stress_ratio:g}",
+                               "dem_cyclic_stress_cycles.csv")
+    if not args.json:
+        crit = s["liquefaction_criterion"]
+        print(f"DEM stress-controlled cyclic undrained ({args.shear} shear) of {cell.n_grains} grains, τa/p0 = "
+              f"{args.stress_ratio:g}: {s['dem_steps']} steps in {s['wall_time']:.1f} s (I = {s['inertial_number']:.2g})")
+        print("  " + cyclic_line(s) + "; " + (f"liquefaction ({crit}) at N_L = {s['liquefaction_cycle']:.3f} cycles"
+                                              if crit else "no liquefaction") + f"  -> {csv}, {cycles_csv}, {png}")
+    return dict(_finish(args, s, csv, png, path), cycles_csv=os.path.abspath(cycles_csv))
+
+
+def _cyclic_files(args, res, png, title, name="dem_cyclic_cycles.csv"):
     """The per-cycle CSV and the PNG of a DEM cyclic run; returns the CSV's path."""
     from ..elementtests import plot_cyclic, write_cycles
 
-    cycles_csv = os.path.join(args.out, "dem_cyclic_cycles.csv")
+    cycles_csv = os.path.join(args.out, name)
     write_cycles(res["summary"]["cycles"], cycles_csv)
     plot_cyclic(res["curve"], args.points_per_cycle, png, title, args.shear)
     return cycles_csv
