@@ -194,7 +194,7 @@ def test_undrained_study_gem_against_dem_dense_and_loose(tmp_path):
 def test_liquefaction_study_flow_of_a_loose_cell_and_stress_on_target(tmp_path):
     """Quick liquefaction study (50-grain cells of seed 1): every row's τ on its target to 1e-6 p0
     at constant volume; the loose cell flows in its second cycle at τa/p0 = 0.15 and not at 0.1;
-    the dense cell does not liquefy at 0.3."""
+    the dense cell does not liquefy at 0.3; YADE DEM's stress-controlled test agrees."""
     import liquefaction_study
 
     res = liquefaction_study.main(["--quick", "--results", str(tmp_path)])
@@ -203,6 +203,12 @@ def test_liquefaction_study_flow_of_a_loose_cell_and_stress_on_target(tmp_path):
     assert runs[("loose", 0.15)]["criterion"] == "flow" and 1.0 < runs[("loose", 0.15)]["n_l"] < 2.0
     assert runs[("loose", 0.1)]["n_l"] is None and runs[("loose", 0.1)]["cycles_reached"] == 6
     assert runs[("dense", 0.3)]["n_l"] is None and all(r["max_ev"] < 1e-12 for r in res["runs"])
+    # YADE DEM's own stress-controlled test on the same cells
+    dem = {key: r["dem_stress"]["0.0001"] for key, r in runs.items()}
+    assert dem[("loose", 0.15)]["criterion"] == "flow" and int(dem[("loose", 0.15)]["n_l"]) == 1
+    for key in (("dense", 0.2), ("dense", 0.3)):
+        assert dem[key]["n_l"] is None
+        assert dem[key]["gamma_first"] == pytest.approx(runs[key]["gamma_first"], rel=0.02)
     for name in ("table.md", "table.json", "resistance.png"):
         assert os.path.exists(os.path.join(res["results"], name))
 

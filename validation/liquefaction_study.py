@@ -18,7 +18,9 @@ to 5 % brings τ to its target). Cells:
 The seed-1 runs are checked against YADE's dynamic DEM on the same packing, driven through the
 axial strains GEM's rows found (:func:`yade_fe2.dem.constant_volume_path`), at the inertial
 numbers :data:`DEM_I` (the dense cells at the first only): its τ against GEM's targets, its p
-against GEM's.
+against GEM's. YADE DEM's own stress-controlled test (:func:`yade_fe2.dem.cyclic_stress`) runs
+on the cells and rates of :data:`DEM_STRESS` at every CSR: its cycles to liquefaction against
+GEM's.
 
 Where τ jumps across its target between two equilibria of the cell, the step ends in the one
 past it if that misses the target by at most 5e-3 p0 (a *snap*, counted in the table); a test
@@ -48,6 +50,9 @@ CYCLES = 30
 P0 = 2e5
 #: YADE DEM's inertial numbers along GEM's strain paths (seed 1; the loose cell's at both)
 DEM_I = (1e-4, 2.5e-5)
+#: YADE DEM's own stress-controlled tests: the seeds of each kind of cell, and their inertial
+#: numbers (the loose seed-2 cell also at the slower one)
+DEM_STRESS = {"loose": {1: (1e-4,), 2: (1e-4, 2.5e-5)}, "dense": {1: (1e-4,)}}
 
 
 def run(cell, tag, csr, cycles, per, work):
@@ -83,6 +88,15 @@ def dem_figures(g, d, csr, per):
             "dp": float(np.max(np.abs(d["curve"]["p"] - g["curve"]["p"])) / P0),
             "ru_max": float(1.0 - np.min(d["curve"]["p"]) / d["curve"]["p"][0]),
             "wall_time": d["summary"]["wall_time"]}
+
+
+def dem_stress(cell, tag, csr, cycles, per, inertial_number, work):
+    """YADE DEM's own stress-controlled test (cached; it does not depend on GEM's build)."""
+    from yade_fe2 import dem
+
+    C.log(f"DEM {tag}: stress-controlled, CSR {csr:g}, up to {cycles} cycles, I = {inertial_number:g} ...")
+    return C.cached_run(os.path.join(work, f"dem_stress_{tag}_csr{csr:g}_c{cycles}_{per}_I{inertial_number:g}.pkl"),
+                        lambda: dem.cyclic_stress(cell, csr, cycles, per, P0, inertial_number=inertial_number))
 
 
 def figures(res, per):
@@ -122,6 +136,11 @@ def plot_resistance(table, path, title):
             ax.plot(*zip(*none), marks[kind], mfc="none", ms=8 - i, color=line.get_color())
             for x, y in none:
                 ax.annotate("", (x * 1.5, y), (x, y), arrowprops=dict(arrowstyle="->", color=line.get_color()))
+        for j, rate in enumerate(sorted({k for r in rows for k in r.get("dem_stress", {})}, key=float, reverse=True)):
+            pts = [(d["n_l"] if d["n_l"] is not None else d["cycles_reached"] * 1.25, r["csr"])
+                   for r in rows for d in [r.get("dem_stress", {}).get(rate)] if d]
+            ax.plot(*zip(*pts), "x" if j == 0 else "+", ms=8, color=line.get_color(), ls=":",
+                    label=f"DEM {kind} seed {seed}, I = {rate} (at the right: none)")
     ax.set_xscale("log")
     ax.set_xlim(right=2.0 * reach)
     ax.set_xlabel("cycles to liquefaction N_L (open, arrow: none up to there)")
@@ -147,6 +166,7 @@ def main(argv=None):
     name = "liquefaction_study_quick" if q else "liquefaction_study"
     t0 = time.perf_counter()
     work = C.build_work_folder(name, fresh=args.fresh)
+    dem_work = C.dem_work_folder(name, fresh=args.fresh)
     loose_work = os.path.join(C.WORK, ("undrained_study_quick" if q else "undrained_study") + "_dem")
     os.makedirs(loose_work, exist_ok=True)
     results = os.path.join(args.results or C.RESULTS, name)
@@ -168,6 +188,12 @@ def main(argv=None):
                             d = replay(cell, tag, csr, res, steps, work, rate)
                             if d is not None:
                                 row.setdefault("dem", {})[f"{rate:g}"] = dem_figures(res, d, csr, steps)
+                    if steps == per:
+                        for rate in DEM_STRESS[kind].get(seed, ())[:None if not q else 1]:
+                            d = dem_stress(cell, tag, csr, cycles, steps, rate, dem_work)
+                            row.setdefault("dem_stress", {})[f"{rate:g}"] = dict(
+                                figures({"summary": d["summary"], "curve": d["curve"], "failure": None}, steps),
+                                wall_time=d["summary"]["wall_time"])
                     table.append(row)
                     if res["summary"].get("cycles"):
                         write_cycles(res["summary"]["cycles"], os.path.join(results, f"{tag}_csr{csr:g}_{steps}_cycles.csv"))
@@ -190,6 +216,15 @@ def main(argv=None):
     dem_rows = [[r["kind"], f"{r['csr']:g}", rate, nl(r), f"{100 * d['dtau_first']:.2f}", f"{100 * d['dtau']:.2f}",
                  f"{100 * d['dp']:.2f}", f"{r['ru_max']:.3f}", f"{d['ru_max']:.3f}", f"{d['wall_time']:.1f}"]
                 for r in table for rate, d in r.get("dem", {}).items()]
+    def nl_dem(d):
+        return f"{d['n_l']:.3g} ({d['criterion']})" if d["n_l"] is not None else f"none in {d['cycles_reached']:.3g}"
+
+    dem_stress_rows = [[r["kind"], r["seed"], f"{r['csr']:g}", rate, nl(r), nl_dem(d),
+                        C.fmt(None if r["gamma_first"] is None else 100 * r["gamma_first"], ".3g"),
+                        C.fmt(None if d["gamma_first"] is None else 100 * d["gamma_first"], ".3g"),
+                        f"{r['ru_max']:.3f}", f"{d['ru_max']:.3f}", f"{d['max_stress_error']:.1e}",
+                        f"{d['wall_time']:.1f}"]
+                       for r in table for rate, d in r.get("dem_stress", {}).items()]
     stopped = [r for r in table if r["failure"]]
     errors = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None]
     clean = [r["max_stress_error"] for r in table if r["max_stress_error"] is not None and not r["snaps"]]
@@ -213,6 +248,12 @@ def main(argv=None):
           "first cycle, and over the whole path), and its p from GEM's.\n",
           C.md_table(["cells", "CSR", "I", "GEM N_L", "max |τ_DEM - τ*| / τa, cycle 1 [%]", "all cycles [%]",
                       "max |p_DEM - p_GEM| / p0 [%]", "GEM r_u max", "DEM r_u max", "DEM wall [s]"], dem_rows),
+          "", "## YADE DEM's own stress-controlled test (`dem.cyclic_stress`)\n",
+          "The same packings and waves by YADE's dynamic DEM: the driven strain at a constant rate, reversed where "
+          "τ reaches its targets (checked every 10 DEM steps, so rows overshoot them slightly); the same "
+          "liquefaction criteria.\n",
+          C.md_table(["cells", "seed", "CSR", "I", "GEM N_L", "DEM N_L", "GEM γa first [%]", "DEM γa first [%]",
+                      "GEM r_u max", "DEM r_u max", "DEM max |τ - τ*|/p0", "DEM wall [s]"], dem_stress_rows),
           "", f"Wall time of the study: {time.perf_counter() - t0:.0f} s (cached runs not recomputed)."]
     with open(os.path.join(results, "table.md"), "w") as f:
         f.write("\n".join(md) + "\n")
