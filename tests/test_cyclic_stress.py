@@ -132,12 +132,13 @@ def test_a_loose_cell_flows_and_a_strain_limit_ends_a_test(loose50):
     assert 0.0 < on["cycles"][-1]["ru_end"] < 0.2
 
 
-def test_a_jump_across_the_target_snaps_is_cut_or_stops():
+def test_a_jump_across_the_target_snaps_is_cut_or_stops(tmp_path):
     """Where τ jumps across its target between two equilibria: on a loose 50-grain cell (seed 4)
     at τa/p0 = 0.12 the step ends in the equilibrium past it (a snap, listed, within snap_tol),
     every other row on target, until the cell flows; with snap_tol = 0 there is no snap, and
     halving the step's change of τ there ends in a flow, every row on target. On seed 2 the jump (5.5 to 18.4 kPa across 16.6) is too large to
-    snap, and halving does not help: the test stops there, saying so, its rows kept."""
+    snap, and halving does not help: the test stops there, saying so, its rows kept; resumed, it
+    stops there alike."""
     from yade_fe2.errors import ConvergenceError
     from yade_fe2.packing import pack_cell
 
@@ -158,10 +159,43 @@ def test_a_jump_across_the_target_snaps_is_cut_or_stops():
     cut = elementtests.cyclic_stress(cell, 0.12, cycles=5, steps_per_cycle=40, snap_tol=0.0)["summary"]
     assert not cut["snaps"] and cut["max_stress_error"] <= 1e-6 and cut["liquefaction_criterion"] == "flow"
     assert cut["steps_done"] == s["snaps"][0]["step"] - 1
+    loose2 = pack_cell(50, seed=2, packing_friction_deg=30.0)
     with pytest.raises(ConvergenceError, match="jumps across its target.*after 4 halvings") as err:
-        elementtests.cyclic_stress(pack_cell(50, seed=2, packing_friction_deg=30.0), 0.12, cycles=5,
-                                   steps_per_cycle=40)
+        elementtests.cyclic_stress(loose2, 0.12, cycles=5, steps_per_cycle=40, out=str(tmp_path))
     assert len(err.value.result["curve"]["p"]) == err.value.step
+    # what the failed step's sub-steps recorded went with it: resumed, it fails alike
+    with pytest.raises(ConvergenceError, match="jumps across its target") as again:
+        elementtests.cyclic_stress(loose2, 0.12, cycles=5, steps_per_cycle=40, out=str(tmp_path), resume=True)
+    assert again.value.step == err.value.step and str(again.value) == str(err.value)
+    assert again.value.result["summary"]["snaps"] == err.value.result["summary"]["snaps"]
+
+
+@pytest.mark.parametrize("outcome", ["fails", "flows"])
+def test_a_step_that_fails_or_flows_leaves_the_records_of_the_step_before(cell50, monkeypatch, outcome):
+    """Sub-steps of a step record the last tangent's slope and their snaps as they commit; where
+    the step then fails or flows, those go with it (the checkpoint holds the state of the step
+    before, so a resumed run retries the step from the same first guess)."""
+    from yade_fe2.errors import ConvergenceError
+
+    test = elementtests._CyclicStress(cell50, 0.2, 1, 8, None, None, None, None, False, 0.05, True, 0.05,
+                                      "axial", 1e-6, 5e-3)
+    gem, st = test._start()
+    st["slope"], st["snaps"] = -1.0, [{"step": 1}]
+
+    def sub_steps_then(gem_, start, target, k, st_, counts, depth):
+        st_["slope"] = -2.0
+        st_["snaps"].append({"step": k})
+        if outcome == "fails":
+            raise ConvergenceError("a sub-step failed")
+        return None
+
+    monkeypatch.setattr(test, "_reach", sub_steps_then)
+    if outcome == "fails":
+        with pytest.raises(ConvergenceError, match="a sub-step failed"):
+            test.advance(gem, 2, st)
+    else:
+        assert test.advance(gem, 2, st) == (None, gem)
+    assert st["slope"] == -1.0 and st["snaps"] == [{"step": 1}]
 
 
 def test_resume_is_bitwise(cell50, tmp_path):

@@ -53,6 +53,7 @@ converge stops the test: the CSV, PNG and checkpoint hold the converged steps an
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -848,7 +849,16 @@ class _CyclicStress(_Cyclic):
         counts = dict.fromkeys(("iterations", "reused_iterations", "damped_iterations", "relaxation_steps",
                                 "dissipative_steps", "refreshes"), 0)
         counts["substeps"], st["trials"] = 1, 0
-        res = self._reach(work, float(self.path[k - 1]), float(self.path[k]), k, st, counts, 0)
+        # what the sub-steps record goes with the step: kept where it is done, else put back
+        before = {key: copy.deepcopy(st[key]) for key in ("slope", "snaps") if key in st}
+        res = None
+        try:
+            res = self._reach(work, float(self.path[k - 1]), float(self.path[k]), k, st, counts, 0)
+        finally:
+            if res is None:  # it flowed, or failed
+                for key in ("slope", "snaps"):
+                    st.pop(key, None)
+                st.update(before)
         if res is None:
             return None, gem
         for n, v in counts.items():
