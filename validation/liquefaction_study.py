@@ -199,7 +199,8 @@ def main(argv=None):
                         write_cycles(res["summary"]["cycles"], os.path.join(results, f"{tag}_csr{csr:g}_{steps}_cycles.csv"))
 
     plot_resistance(table, os.path.join(results, "resistance.png"),
-                    f"{n}-grain cells, p0 = 0.2 MPa, GEM stress-controlled cyclic undrained (axial shear)")
+                    f"{n}-grain cells, p0 = 0.2 MPa, stress-controlled cyclic undrained (axial shear): GEM (solid), "
+                    "YADE DEM (x, +, dotted)")
 
     def nl(r):
         if r["n_l"] is not None:

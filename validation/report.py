@@ -300,6 +300,11 @@ FINDINGS = """## Summary (written after reading the results; the tables below ar
   meets GEM's targets to 0.5–1.5 % of τa in the first cycle on the dense seed-1 cell (6.8 % over
   30 cycles at CSR 0.4), but not on the loose one (10–38 %, DEM liquefying over 30 cycles where
   GEM does not): as in the strain-controlled tests, not a converged figure for loose cells.
+  YADE DEM's own stress-controlled test (dem.cyclic_stress) gives the dense seed-1 cell's
+  first-cycle γa to 0.5 % at CSR 0.2–0.4, and liquefies the loose cells far sooner: seed 2 in
+  1.6–1.7 cycles at CSR 0.07–0.09 at both I = 1e-4 and 2.5e-5 (GEM 25.1, 14.6, 5.53), seed 1 at
+  CSR 0.09 and 0.10 where GEM lasts 30 cycles. Dynamic collapses contract a loose cell more than
+  collapses settled to the next static equilibrium.
 - **Shear bands from the cells** (localization_study.py): the condensed tangent of a 200-grain
   cell loses ellipticity (the acoustic tensor min det Q reaches 0) at 1.28–2.02 % axial strain,
   at 0.89–1.00 of its first peak's stress ratio (7 tests: seeds 1–5 at 0.2 MPa, seed 1 at 0.3
