@@ -11,14 +11,14 @@ at -pressure; ``undrained``: the area held, to ``axialStrain`` in ``steps`` step
 the area held, ``cycles`` cycles of ±``amplitude`` in ``stepsPerCycle`` steps each, of εyy or,
 with ``shear='simple'``, of γxy, stopped at liquefaction; ``cyclic_stress``: the same with the
 shear stress cycled at ``stressRatio`` × pressure instead, up to ``cycles`` cycles or
-liquefaction, GEM only), and with ``dem=True`` the same test by YADE's dynamic DEM at
+liquefaction), and with ``dem=True`` the same test by YADE's dynamic DEM at
 ``inertialNumber``.
 It writes to ``<outDir>/<description>/``: the cell (``cell.npz``, ``cell.yade.gz``),
 ``gem_<test>.csv``, ``.png``, ``.json`` and the checkpoint (a rerun resumes an unfinished test),
 ``dem_<test>.csv`` and ``.png`` with ``dem`` (and for ``cyclic`` the per-cycle
 ``gem_cyclic_cycles.csv``, ``dem_cyclic_cycles.csv``), and a summary ``summary.<d.id>.json``.
-From a shell: ``yade-fe2 pack``, then ``yade-fe2 cell biaxial|undrained|cyclic`` (``cyclic
---stress-ratio`` for ``cyclic_stress``) and ``yade-fe2 dem biaxial|undrained|cyclic``.
+From a shell: ``yade-fe2 pack``, then ``yade-fe2 cell biaxial|undrained|cyclic`` and
+``yade-fe2 dem biaxial|undrained|cyclic`` (``cyclic --stress-ratio`` for ``cyclic_stress``).
 """
 import json
 import os
@@ -55,8 +55,6 @@ from yade_fe2.yadeio import export_scene  # noqa: E402
 
 if table.test not in ("biaxial", "undrained", "cyclic", "cyclic_stress"):
     raise ValueError(f"test must be 'biaxial', 'undrained', 'cyclic' or 'cyclic_stress', got {table.test!r}")
-if table.test == "cyclic_stress" and table.dem:
-    raise ValueError("cyclic_stress is GEM's only (YADE DEM has no stress-controlled cyclic test here): set dem False")
 tags = job_tags()  # first: the packing and the DEM test reset YADE's Omega, its tags with it
 out = os.path.join(table.outDir, tags["description"])
 os.makedirs(out, exist_ok=True)
@@ -90,6 +88,12 @@ if table.dem:
         d = dem.cyclic(cell, *shape, p, inertial_number=float(table.inertialNumber), out=csv, shear=table.shear)
         elementtests.plot_cyclic(d["curve"], shape[2], csv[:-4] + ".png", title, table.shear)
         elementtests.write_cycles(d["summary"]["cycles"], os.path.join(out, "dem_cyclic_cycles.csv"))
+    elif table.test == "cyclic_stress":
+        d = dem.cyclic_stress(cell, float(table.stressRatio), int(table.cycles), int(table.stepsPerCycle), p,
+                              inertial_number=float(table.inertialNumber), strain_limit=float(table.strainLimit),
+                              shear=table.shear, out=csv)
+        elementtests.plot_cyclic(d["curve"], int(table.stepsPerCycle), csv[:-4] + ".png", title, table.shear)
+        elementtests.write_cycles(d["summary"]["cycles"], os.path.join(out, "dem_cyclic_stress_cycles.csv"))
     elif table.test == "biaxial":
         from yade_fe2.commands.dem import plot_biaxial
 

@@ -88,14 +88,18 @@ def test_cell_tests_batch_gem_and_dem_drained_undrained_and_cyclic(tmp_path):
     out = tmp_path / "tests"
     head = ("description test shear grains steps axialStrain amplitude cycles stepsPerCycle dem inertialNumber "
             "stressRatio outDir\n")
-    yade_batch(tmp_path, head + "".join(f"{n} '{t}' '{sh}' 30 4 0.004 5e-4 2 8 {t != 'cyclic_stress'} 1e-3 0.2 '{out}'\n"
+    yade_batch(tmp_path, head + "".join(f"{n} '{t}' '{sh}' 30 4 0.004 5e-4 2 8 True 1e-3 0.2 '{out}'\n"
                                         for n, t, sh in (("d", "biaxial", "axial"), ("u", "undrained", "axial"),
                                                          ("c", "cyclic", "simple"), ("s", "cyclic_stress", "axial"))),
                "cell_tests.py")
     (found,) = glob.glob(str(out / "s" / "summary.*.json"))
     s = json.load(open(found))["gem"]
     assert s["completed"] and s["cycles_done"] == 2 and s["stress_ratio"] == 0.2 and s["max_stress_error"] <= 1e-6
-    assert "dem" not in json.load(open(found)) and (out / "s" / "gem_cyclic_stress_cycles.csv").stat().st_size > 0
+    d = json.load(open(found))["dem"]
+    assert d["cycles_done"] == 2 and d["stress_ratio"] == 0.2
+    assert d["cycles"][1]["gamma_amplitude"] == pytest.approx(s["cycles"][1]["gamma_amplitude"], rel=0.1)  # I = 1e-3
+    for name in ("gem_cyclic_stress_cycles.csv", "dem_cyclic_stress_cycles.csv", "dem_cyclic_stress.png"):
+        assert (out / "s" / name).stat().st_size > 0
     jobs = {}
     for name, test in (("d", "biaxial"), ("u", "undrained"), ("c", "cyclic")):
         (found,) = glob.glob(str(out / name / "summary.*.json"))
