@@ -306,10 +306,8 @@ def cyclic_stress(cell, stress_ratio=0.2, cycles=20, points_per_cycle=40, pressu
     s.update(curves.cyclic_summary(c, points_per_cycle, liquefied_ratio, shear))
     tau = curves.cyclic_shear(c, shear)[0]
     p0 = float(c["p"][0])
-    liquefied = c["p"] <= liquefied_ratio * p0
-    crit, row = s["end"], len(c["p"]) - 1
-    if liquefied.any() and (crit is None or int(np.argmax(liquefied)) <= row):
-        crit, row = "pore pressure", int(np.argmax(liquefied))
+    liquefied = c["p"] <= liquefied_ratio * p0  # the first criterion met, where it is met at all
+    crit, row = ("pore pressure", int(np.argmax(liquefied))) if liquefied.any() else (s["end"], len(c["p"]) - 1)
     s.update(pressure=float(pressure), stress_ratio=float(stress_ratio), strain_limit=float(strain_limit),
              cycles_asked=int(cycles), steps_per_cycle=int(points_per_cycle), shear=shear,
              liquefaction_criterion=crit, liquefaction_cycle=None if crit is None else row / points_per_cycle,

@@ -232,9 +232,9 @@ def run_undrained(args):
 
 def run_cyclic(args):
     from .. import elementtests
-    from .dem import cyclic_line
+    from .dem import cyclic_line, stress_controlled
 
-    if args.stress_ratio is not None:
+    if stress_controlled(args):
         return _run_cyclic_stress(args)
     amplitude = 1e-3 if args.amplitude is None else args.amplitude
     cell, options = _setup(args)
@@ -254,8 +254,6 @@ def _run_cyclic_stress(args):
     from .. import elementtests
     from .dem import cyclic_line
 
-    if args.amplitude is not None:
-        raise InputError("give --amplitude (strain control) or --stress-ratio (stress control), not both")
     cell, options = _setup(args)
     res = elementtests.cyclic_stress(cell, args.stress_ratio, args.cycles, args.steps_per_cycle, args.pressure,
                                      options, args.out, _progress(args, "gem cyclic (stress)"), args.resume,

@@ -103,6 +103,16 @@ def cyclic_options(p, per, per_help, stress=False):
                    help="go on after liquefaction (p <= 5 %% of p0), which otherwise ends the test")
 
 
+def stress_controlled(args):
+    """Whether a cyclic command is stress-controlled (``--stress-ratio`` given); refuses
+    ``--amplitude`` beside it."""
+    if args.stress_ratio is None:
+        return False
+    if args.amplitude is not None:
+        raise InputError("give --amplitude (strain control) or --stress-ratio (stress control), not both")
+    return True
+
+
 def plot_biaxial(curve, path, title=""):
     """Save a two-panel PNG: stress ratio and ev against axial strain [%]."""
     import matplotlib
@@ -184,7 +194,7 @@ def run_cyclic(args):
 
     if args.replay:
         return _run_replay(args)
-    if args.stress_ratio is not None:
+    if stress_controlled(args):
         return _run_cyclic_stress(args)
     amplitude = 1e-3 if args.amplitude is None else args.amplitude
     cell, csv, png, path = _prepare(args, "cyclic")
@@ -204,8 +214,6 @@ def run_cyclic(args):
 def _run_cyclic_stress(args):
     from .. import dem
 
-    if args.amplitude is not None:
-        raise InputError("give --amplitude (strain control) or --stress-ratio (stress control), not both")
     cell, csv, png, path = _prepare(args, "cyclic_stress")
     res = dem.cyclic_stress(cell, args.stress_ratio, args.cycles, args.points_per_cycle, args.pressure,
                             args.strain_rate, inertial_number=args.inertial_number, damping=args.damping,
