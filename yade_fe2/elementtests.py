@@ -747,12 +747,15 @@ class _Cyclic(_ConstantVolume, _Test):
         return {"shear_modulus_tangent": float(C[2, 2]), "initial_tangent": C.tolist()}
 
     def control(self, k, st):
-        d = self.path[k] - self.path[k - 1]
+        return self._increment(self.path[k] - self.path[k - 1]), (False, False, False), None
+
+    def _increment(self, s):
+        """The constant-volume step of the driven strain s (``Δε_yy``, or ``Δγ_xy``: the cell's area
+        scales by (1 + Δεxx)(1 + Δεyy) - Δγ²/4 in a step, held by Δεxx = Δεyy)."""
         if self.shear == "axial":
-            return self.constant_volume(d)
-        # the cell's area scales by (1 + Δεxx)(1 + Δεyy) - Δγ²/4 in a step: held by Δεxx = Δεyy
-        a = math.sqrt(1.0 + 0.25 * d * d) - 1.0
-        return np.array([a, a, d]), (False, False, False), None
+            return self.constant_volume(s)[0]
+        a = math.sqrt(1.0 + 0.25 * s * s) - 1.0
+        return np.array([a, a, s])
 
     def describe(self, k):
         return (f"cycle {(k - 1) // self.per + 1}, {self.driven} {100 * self.path[k - 1]:+.4g} % -> "
@@ -813,13 +816,7 @@ class _CyclicStress(_Cyclic):
         self.path = curves.cyclic_path(self.amplitude * self.p, self.cycles, self.per, "simple")
         self.column = "eyy" if shear == "axial" else "gxy"
 
-    # the constant-volume increment of a driven strain s (Δεyy or Δγxy), its derivative, and τ
-    def _increment(self, s):
-        if self.shear == "axial":
-            return self.constant_volume(s)[0]
-        a = math.sqrt(1.0 + 0.25 * s * s) - 1.0
-        return np.array([a, a, s])
-
+    # the derivative of the constant-volume increment (_increment) of a driven strain s, and τ
     def _dincrement(self, s):
         if self.shear == "axial":
             return np.array([-1.0 / (1.0 + s) ** 2, 1.0, 0.0])
