@@ -179,6 +179,18 @@ def element_test(test, *args, **kw):
     return {"curve": res["curve"], "summary": res["summary"], "failure": failure}
 
 
+def element_study_args(doc, quick_help, argv):
+    """The command line of an element-test study (``--quick``, ``--fresh``, ``--results``), its
+    description the first line of ``doc``; returns the parsed arguments of ``argv``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--fresh", action="store_true", help="recompute the cached runs")
+    ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
+    return ap.parse_args(argv)
+
+
 def dem_work_folder(name, fresh=False):
     """``validation/work/<name>_dem``, created (emptied first if ``fresh``): a study's cache of DEM
     runs, which do not depend on the GEM build (:func:`cached_run`)."""

@@ -28,7 +28,6 @@ counterpart of DEM's rate: the loose one with 80, 160 and 320 steps per cycle
 (``loops_dense.png``, ``loops_simple.png``, ``loops_loose.png``) and each run's per-cycle CSV. Runs are cached in
 validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
-import argparse
 import os
 import sys
 import time
@@ -179,11 +178,7 @@ def plot_loops(runs, path, title, shear):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="50-grain cells, seed 1, 2 amplitudes, DEM at 1e-4")
-    ap.add_argument("--fresh", action="store_true", help="recompute the cached runs")
-    ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
-    args = ap.parse_args(argv)
+    args = C.element_study_args(__doc__, "50-grain cells, seed 1, 2 amplitudes, DEM at 1e-4", argv)
     q = args.quick
     n, seeds = (50, (1,)) if q else (200, (1, 2, 3))
     amplitudes, loose_amplitudes = ((1e-4, 1e-3), (4e-3,)) if q else (AMPLITUDES, LOOSE_AMPLITUDES)

@@ -32,7 +32,6 @@ counts as "no liquefaction up to" the cycle it reached.
 ``resistance.png`` (CSR against N_L) and each run's per-cycle CSV. GEM runs are cached in
 validation/work/ (keyed by the solver build); ``--fresh`` recomputes them.
 """
-import argparse
 import hashlib
 import os
 import sys
@@ -154,11 +153,7 @@ def plot_resistance(table, path, title):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="50-grain cells of seed 1, two CSRs each, 6 short cycles")
-    ap.add_argument("--fresh", action="store_true", help="recompute the cached runs")
-    ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
-    args = ap.parse_args(argv)
+    args = C.element_study_args(__doc__, "50-grain cells of seed 1, two CSRs each, 6 short cycles", argv)
     q = args.quick
     n, seeds = (50, (1,)) if q else (200, (1, 2, 3))
     loose_csr, dense_csr = ((0.1, 0.15), (0.2, 0.3)) if q else (LOOSE_CSR, DENSE_CSR)

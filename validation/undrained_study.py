@@ -19,7 +19,6 @@ cell DEM also runs at a halving sequence of rates, 3.2e-3 to 1e-4: the largest r
 changes q by under 1 % over the whole curve, and its time against GEM's. Runs are cached in
 validation/work/ (GEM keyed by the solver build); ``--fresh`` recomputes them.
 """
-import argparse
 import os
 import sys
 import time
@@ -142,11 +141,7 @@ def plot_paths(runs, path, title):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="50-grain cells, seed 1, 2 %% in 20 steps, DEM at 1e-4")
-    ap.add_argument("--fresh", action="store_true", help="recompute the cached runs")
-    ap.add_argument("--results", default=None, help="results folder (default validation/results/)")
-    args = ap.parse_args(argv)
+    args = C.element_study_args(__doc__, "50-grain cells, seed 1, 2 %% in 20 steps, DEM at 1e-4", argv)
     q = args.quick
     n, seeds = (50, (1,)) if q else (200, (1, 2, 3))
     axial_strain, steps = (0.02, 20) if q else (0.05, 100)
